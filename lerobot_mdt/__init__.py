@@ -1,0 +1,1 @@
+"""Multimodal Diffusion Transformer (Reuss and Lioutikov) as a LeRobot policy plugin."""

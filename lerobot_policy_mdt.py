@@ -1,0 +1,8 @@
+"""Entry point that LeRobot's plugin discovery imports (it matches the distribution name).
+
+Importing it registers the `mdt` policy (config, policy class, processor steps) and the
+`calvin` env type with its gym ids.
+"""
+
+import gym_calvin  # noqa: F401  registers env type "calvin" and the gym_calvin/* ids
+import lerobot_mdt  # noqa: F401  registers policy type "mdt" and its processor steps
