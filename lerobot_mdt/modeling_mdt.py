@@ -1,0 +1,503 @@
+"""Multimodal Diffusion Transformer (Reuss and Lioutikov, RSS 2024) as a LeRobot policy.
+
+An encoder (non-causal transformer) fuses a goal token (language instruction or goal image,
+both through frozen encoders) with observation tokens (one per camera or state vector); a causal
+decoder denoises a chunk of actions with EDM, cross-attending to every encoder token. On samples
+that carry both goal modalities, a symmetric InfoNCE aligns the encoder's goal-aware token under
+the two goals.
+
+Goals arrive in the batch: a sample's `task` string when non-empty, else a goal image
+(`goal.image`, the static camera at a future frame) or a goal state (`goal.state`,
+`goal.environment_state`, raw, i.e. not normalised). `lerobot_mdt.goals` fills these keys from
+the dataset during training.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from collections import deque
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from torch import Tensor, nn
+
+from .configuration_mdt import MDTConfig
+from .contrastive import symmetric_info_nce
+from .edm import (
+    edm_denoised,
+    edm_scalings,
+    edm_training_target,
+    get_sampler,
+    get_schedule,
+    noise_conditioning,
+    sample_truncated_log_logistic,
+)
+from .ema import ema_decay, update_ema
+from .encoders import (
+    ClipImageTower,
+    ClipTextTower,
+    FrozenEncoder,
+    FrozenTowerTokens,
+    ResNetImageEncoder,
+    SentenceTower,
+    StateTokenizer,
+    TokenResampler,
+    VoltronTower,
+    goal_projection,
+    random_shift,
+)
+from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
+
+GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processors untouched when not features
+GOAL_IMAGE = GOAL_PREFIX + "image"
+GOAL_STATE = GOAL_PREFIX + "state"
+GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
+TASK = "task"
+
+
+def module_name(key: str) -> str:
+    """A feature key as a ModuleDict name ('observation.images.static' -> 'static')."""
+    return key.rsplit(".", 1)[-1]
+
+
+def goal_key(feature_key: str) -> str:
+    """Where the goal version of a state feature travels ('observation.state' -> 'observation.goal.state')."""
+    return GOAL_PREFIX + module_name(feature_key)
+
+
+def count_parameters(module: nn.Module, trainable: bool) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad == trainable)
+
+
+class MDTModel(nn.Module):
+    """Everything of MDT that is trained: observation/goal token heads, encoder, decoder, alignment head."""
+
+    def __init__(
+        self,
+        config: MDTConfig,
+        camera_dims: dict[str, int | None],
+        state_dims: dict[str, int],
+        language_dim: int,
+        image_goal_dim: int | None,
+        action_dim: int,
+    ):
+        super().__init__()
+        d = config.hidden_dim
+        self.config = config
+        self.static_camera = next((module_name(k) for k in camera_dims if "static" in k), None)
+        if self.static_camera is None and camera_dims:
+            self.static_camera = module_name(next(iter(camera_dims)))
+
+        self.camera_tokens = nn.ModuleDict()
+        n_obs_tokens = 0
+        for key, tower_dim in camera_dims.items():
+            if config.vision_encoder == "resnet18":
+                head, n = ResNetImageEncoder(d, config.resnet_group_size), 1
+            elif config.vision_encoder == "voltron":
+                head, n = TokenResampler(tower_dim, d, config.voltron_n_latents), config.voltron_n_latents
+            else:
+                head, n = nn.Linear(tower_dim, d), 1
+            self.camera_tokens[module_name(key)] = head
+            n_obs_tokens += n
+        self.state_tokens = nn.ModuleDict({module_name(k): StateTokenizer(dim, d) for k, dim in state_dims.items()})
+        n_obs_tokens += len(state_dims)
+        self.n_obs_tokens = n_obs_tokens
+
+        self.language_goal = goal_projection(language_dim, d, config.goal_projection)
+        # A ResNet goal image goes through the static camera's own encoder (one token already).
+        self.image_goal = goal_projection(image_goal_dim, d, config.goal_projection) if image_goal_dim else None
+
+        self.sigma_embedding = SigmaEmbedding(d, hidden_mult=config.sigma_embedding_mult)
+        self.sigma_token = config.sigma_conditioning == "token"
+        self.n_context_tokens = 1 + int(self.sigma_token) + n_obs_tokens
+        self.context_pos = nn.Parameter(torch.zeros(1, self.n_context_tokens, d))
+        self.embed_dropout = nn.Dropout(config.embed_dropout)
+        dropouts = dict(
+            attn_dropout=config.attn_dropout, resid_dropout=config.resid_dropout, mlp_dropout=config.mlp_dropout
+        )
+        self.encoder = TransformerEncoder(d, config.n_encoder_layers, config.n_heads, **dropouts)
+        self.action_in = nn.Linear(action_dim, d)
+        self.action_pos = nn.Parameter(torch.zeros(1, config.chunk_size, d))
+        self.decoder = TransformerDecoder(
+            d,
+            config.n_decoder_layers,
+            config.n_heads,
+            **dropouts,
+            adaln=not self.sigma_token,
+            causal_cross_attention=config.causal_cross_attention,
+        )
+        self.action_out = nn.Linear(d, action_dim)
+        if config.use_goal_alignment:
+            self.alignment_head = nn.Linear(d, config.alignment_projection_dim)
+            self.logit_scale = nn.Parameter(torch.tensor(config.alignment_init_logit_scale))
+        for module in (self.language_goal, self.image_goal, self.sigma_embedding, self.action_in, self.action_out):
+            if module is not None:
+                init_weights(module)
+        for head in (*self.state_tokens.values(), *self.camera_tokens.values()):
+            if not isinstance(head, ResNetImageEncoder):
+                init_weights(head)
+        nn.init.normal_(self.context_pos, std=0.02)
+        nn.init.normal_(self.action_pos, std=0.02)
+
+    def observation_tokens(self, cameras: dict[str, Tensor], states: dict[str, Tensor]) -> Tensor:
+        tokens = [self.camera_tokens[name](x) for name, x in cameras.items()]
+        tokens += [self.state_tokens[name](x) for name, x in states.items()]
+        return torch.cat(tokens, dim=1)
+
+    def language_goal_token(self, embedding: Tensor) -> Tensor:
+        return self.language_goal(embedding).unsqueeze(1)
+
+    def image_goal_token(self, goal: Tensor) -> Tensor:
+        """goal: a frozen goal-image embedding or a goal state (B, E), or a raw goal image (B, 3, H, W)."""
+        if self.image_goal is None:
+            return self.camera_tokens[self.static_camera](goal)
+        return self.image_goal(goal).unsqueeze(1)
+
+    def context(self, goal_token: Tensor, obs_tokens: Tensor, sigma: Tensor | None) -> Tensor:
+        """Encoder output over [goal, (sigma), observations]; sigma only in the paper's token variant."""
+        parts = [goal_token]
+        if self.sigma_token:
+            parts.append(self.sigma_embedding(noise_conditioning(sigma)).unsqueeze(1))
+        parts.append(obs_tokens)
+        return self.encoder(self.embed_dropout(torch.cat(parts, dim=1) + self.context_pos))
+
+    def goal_aware_token(self, context: Tensor) -> Tensor:
+        """The encoder output at the first observation token (the code uses the static camera's)."""
+        return self.alignment_head(context[:, 1 + int(self.sigma_token)])
+
+    def denoiser_output(self, x_noisy: Tensor, sigma: Tensor, context: Tensor) -> Tensor:
+        """F(c_in x, sigma): the network that EDM's preconditioning wraps."""
+        _, _, c_in = edm_scalings(sigma, self.config.sigma_data)
+        tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1)) + self.action_pos[:, : x_noisy.shape[1]]
+        cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
+        return self.action_out(self.decoder(self.embed_dropout(tokens), context, cond))
+
+
+class MDTPolicy(PreTrainedPolicy):
+    config_class = MDTConfig
+    name = "mdt"
+
+    def __init__(self, config: MDTConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
+        if not isinstance(config, MDTConfig):
+            raise TypeError(
+                f"MDTPolicy needs an MDTConfig, got a {type(config).__name__} (policy type "
+                f"{getattr(config, 'type', '?')!r}): this checkpoint belongs to another policy"
+            )
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.camera_keys = config.used_camera_keys
+        self.state_keys = [
+            key
+            for key, used in ((OBS_STATE, config.use_state), (OBS_ENV_STATE, config.use_env_state))
+            if used and key in config.input_features
+        ]
+        self.goal_state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in config.input_features]
+        action_dim = config.action_feature.shape[0]
+
+        self.vision_tower = self._build_vision_tower(config)
+        tower_dim = None if self.vision_tower is None else self.vision_tower.embed_dim
+        self.language_tower = (
+            ClipTextTower(config.clip_text_model, config.clip_pretrained)
+            if config.language_encoder == "clip"
+            else SentenceTower(config.sentence_encoder_path)
+        )
+        self.goal_image_tower = (
+            ClipImageTower(config.clip_goal_image_model, config.clip_pretrained)
+            if config.goal_image_encoder == "clip"
+            else None
+        )
+        if config.goal_image_encoder == "clip":
+            image_goal_dim = self.goal_image_tower.embed_dim
+        elif config.goal_image_encoder == "state":
+            image_goal_dim = sum(config.input_features[k].shape[0] for k in self.goal_state_keys)
+        else:
+            image_goal_dim = None
+        self.model = MDTModel(
+            config,
+            camera_dims={key: tower_dim for key in self.camera_keys},
+            state_dims={key: config.input_features[key].shape[0] for key in self.state_keys},
+            language_dim=self.language_tower.embed_dim,
+            image_goal_dim=image_goal_dim,
+            action_dim=action_dim,
+        )
+        self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
+        self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+        self._register_goal_state_stats(dataset_stats)
+        if config.compile_model:
+            self.model.compile()
+        self._text_cache: dict[str, Tensor] = {}
+        logging.info(
+            "MDT (preset %s): %s trainable parameters, %s frozen%s",
+            config.preset,
+            f"{count_parameters(self.model, True):,}",
+            f"{self.frozen_parameter_count():,}",
+            " (+ an EMA copy of the trainable ones)" if config.use_ema else "",
+        )
+        self.reset()
+
+    @staticmethod
+    def _build_vision_tower(config: MDTConfig) -> FrozenEncoder | None:
+        """One frozen tower shared by all cameras (frozen copies per camera would be identical)."""
+        if config.vision_encoder == "voltron":
+            return VoltronTower(config.voltron_path, config.static_image_size)
+        if config.vision_encoder == "clip":
+            return ClipImageTower(config.clip_vision_model, config.clip_pretrained)
+        return None
+
+    def _register_goal_state_stats(self, dataset_stats: dict | None) -> None:
+        """Goal states are sampled raw from the dataset, so the policy standardises them itself."""
+        for key in self.goal_state_keys:
+            dim = self.config.input_features[key].shape[0]
+            stats = (dataset_stats or {}).get(key, {})
+            mean = torch.as_tensor(stats.get("mean", torch.zeros(dim)), dtype=torch.float32).reshape(dim)
+            std = torch.as_tensor(stats.get("std", torch.ones(dim)), dtype=torch.float32).reshape(dim)
+            self.register_buffer(f"goal_mean_{module_name(key)}", mean)
+            self.register_buffer(f"goal_std_{module_name(key)}", std)
+
+    def trainable_parameter_count(self) -> int:
+        return count_parameters(self.model, True)
+
+    def frozen_parameter_count(self) -> int:
+        return sum(count_parameters(m, False) for m in (self.vision_tower, self.language_tower, self.goal_image_tower) if m is not None)
+
+    # LeRobot interface ---------------------------------------------------------------------------
+
+    def get_optim_params(self) -> list[dict]:
+        transformer = [p for m in (self.model.encoder, self.model.decoder) for p in m.parameters()]
+        transformer_ids = {id(p) for p in transformer}
+        other = [p for p in self.model.parameters() if p.requires_grad and id(p) not in transformer_ids]
+        return [
+            {"params": transformer, "weight_decay": self.config.transformer_weight_decay},
+            {"params": other, "weight_decay": self.config.other_weight_decay},
+        ]
+
+    def reset(self) -> None:
+        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        self._queued_tasks: list[str] | None = None
+
+    def update(self) -> None:
+        """Called by lerobot-train after every optimiser step: move the EMA toward the weights."""
+        if self.ema_model is None:
+            return
+        update_ema(self.ema_model, self.model, ema_decay(int(self.ema_updates), self.config.ema_power, self.config.ema_max_decay))
+        self.ema_updates += 1
+
+    def acting_model(self) -> MDTModel:
+        """The EMA weights in eval mode (mdt.md: evaluation uses EMA), the live weights otherwise."""
+        if self.ema_model is not None and not self.training:
+            return self.ema_model
+        return self.model
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        """Replan every n_action_steps from a queue; a new instruction drops the queued actions."""
+        tasks = list(batch[TASK]) if TASK in batch else None
+        if tasks != self._queued_tasks:
+            self._action_queue.clear()
+            self._queued_tasks = tasks
+        if not self._action_queue:
+            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
+            self._action_queue.extend(chunk.transpose(0, 1))
+        action = self._action_queue.popleft().clone()
+        action[:, -1] = torch.where(action[:, -1] >= 0, 1.0, -1.0)  # CALVIN's gripper is exactly +-1
+        return action
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, chunk_size, action_dim). Noise-independent work (towers, observation and goal tokens,
+        and with AdaLN the whole encoder) runs once per chunk, not once per denoising step."""
+        model = self.acting_model()
+        cameras, states = self._observation_inputs(batch, augment=False)
+        obs_tokens = model.observation_tokens(cameras, states)
+        goal_token = self._goal_tokens(model, batch)
+        fixed_context = None if model.sigma_token else model.context(goal_token, obs_tokens, None)
+        config = self.config
+
+        def denoise(x: Tensor, sigma: Tensor) -> Tensor:
+            context = fixed_context if fixed_context is not None else model.context(goal_token, obs_tokens, sigma)
+            return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+
+        sigmas = get_schedule(config.noise_schedule)(
+            config.num_inference_steps, config.sigma_min, config.sigma_max, device=obs_tokens.device
+        )
+        action_dim = config.action_feature.shape[0]
+        x = torch.randn(obs_tokens.shape[0], config.chunk_size, action_dim, device=obs_tokens.device) * config.sigma_max
+        sampler = get_sampler(config.sampler)
+        if config.sampler == "euler_ancestral":
+            return sampler(denoise, x, sigmas, eta=config.ancestral_eta)
+        return sampler(denoise, x, sigmas)
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Score matching with each sample's goal; on labelled samples also with the language goal
+        (the two passes weighted 50/50 like the code's sub-batches) plus the alignment loss."""
+        actions = batch[ACTION]
+        if not torch.isfinite(actions).all():
+            raise ValueError("the batch's 'action' contains NaN or inf values")
+        pad = batch.get(f"{ACTION}_is_pad")
+        valid = torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device) if pad is None else ~pad
+        cameras, states = self._observation_inputs(batch, augment=True)
+        obs_tokens = self.model.observation_tokens(cameras, states)
+        has_language = self._language_mask(batch, actions.shape[0], actions.device)
+        has_image_goal = self._has_image_goal(batch)
+        if not has_image_goal and not has_language.all():
+            raise ValueError(
+                "every MDT training sample needs a goal: a non-empty 'task' or a goal image/state "
+                f"({GOAL_IMAGE!r} or {GOAL_STATE!r}/{GOAL_ENV_STATE!r}); "
+                f"{int((~has_language).sum())} samples have neither"
+            )
+        per_sample = torch.zeros(actions.shape[0], device=actions.device)
+        weights = torch.zeros_like(per_sample)
+        info: dict[str, float] = {}
+        image_aware = language_aware = None
+        if has_image_goal:
+            image_loss, image_aware = self._score_matching(
+                self.model.image_goal_token(self._image_goal_input(batch, augment=True)), obs_tokens, actions, valid
+            )
+            per_sample, weights = per_sample + image_loss, weights + 1
+            info["loss_image_goal"] = image_loss.mean().item()
+        if has_language.any():
+            idx = has_language.nonzero(as_tuple=True)[0]
+            language_goal = self.model.language_goal_token(self._text_embeddings(batch, idx))
+            language_loss, language_aware = self._score_matching(language_goal, obs_tokens[idx], actions[idx], valid[idx])
+            per_sample = per_sample.index_add(0, idx, language_loss)
+            weights = weights.index_add(0, idx, torch.ones_like(language_loss))
+            info["loss_language_goal"] = language_loss.mean().item()
+        per_sample = per_sample / weights
+        loss = per_sample if reduction == "none" else per_sample.mean()
+        info["loss_score_matching"] = per_sample.mean().item()
+        info["language_fraction"] = has_language.float().mean().item()
+        if self.config.use_goal_alignment and image_aware is not None and language_aware is not None and len(idx) > 1:
+            alignment = symmetric_info_nce(language_aware, image_aware[idx], self.model.logit_scale)
+            loss = loss + self.config.alignment_weight * alignment
+            info["loss_alignment"] = alignment.item()
+        return loss, info
+
+    # Pieces ----------------------------------------------------------------------------------
+
+    def _score_matching(self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-sample EDM loss (B,) and the goal-aware token (B, D) of one goal pass."""
+        c = self.config
+        sigma = sample_truncated_log_logistic(
+            (actions.shape[0],), c.train_noise_loc, c.train_noise_scale, c.train_sigma_min, c.train_sigma_max,
+            device=actions.device, dtype=actions.dtype,
+        )
+        x_noisy = actions + torch.randn_like(actions) * sigma.view(-1, 1, 1)
+        context = self.model.context(goal_token, obs_tokens, sigma)
+        error = (self.model.denoiser_output(x_noisy, sigma, context) - edm_training_target(actions, x_noisy, sigma, c.sigma_data)) ** 2
+        mask = valid.unsqueeze(-1).to(error.dtype)
+        per_sample = (error * mask).sum((1, 2)) / (mask.sum((1, 2)) * error.shape[-1]).clamp_min(1.0)
+        aware = self.model.goal_aware_token(context) if c.use_goal_alignment else None
+        return per_sample, aware
+
+    def _observation_inputs(self, batch: dict[str, Tensor], augment: bool) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        cameras = {}
+        for key in self.camera_keys:
+            images = self._checked_image(batch, key)
+            images = self._prepare_image(images, key, augment)
+            if self.vision_tower is not None:
+                with torch.no_grad():
+                    images = self.vision_tower(images)
+            cameras[module_name(key)] = images
+        states = {}
+        for key in self.state_keys:
+            if key not in batch:
+                raise ValueError(f"the batch lacks the state feature {key!r} that this MDT policy uses")
+            states[module_name(key)] = batch[key].flatten(1) if batch[key].ndim > 2 else batch[key]
+        return cameras, states
+
+    def _checked_image(self, batch: dict[str, Tensor], key: str) -> Tensor:
+        if key not in batch:
+            raise ValueError(
+                f"the batch lacks camera {key!r}; this MDT policy uses {self.camera_keys} "
+                f"(batch keys: {sorted(k for k in batch if k.startswith('observation.'))})"
+            )
+        images = batch[key]
+        if images.ndim == 5:  # (B, n_obs_steps=1, C, H, W)
+            images = images[:, -1]
+        expected = tuple(self.config.input_features[key].shape)
+        if images.ndim != 4 or tuple(images.shape[1:]) != expected:
+            raise ValueError(f"camera {key!r} has shape {tuple(images.shape[1:])}, expected {expected} (C, H, W)")
+        return images
+
+    def _prepare_image(self, images: Tensor, key: str, augment: bool) -> Tensor:
+        c = self.config
+        is_gripper = "gripper" in key
+        size = c.gripper_image_size if is_gripper else c.static_image_size
+        if images.shape[-1] != size or images.shape[-2] != size:
+            images = F.interpolate(images, size=(size, size), mode="bilinear", align_corners=False)
+        if augment and self.training:
+            images = random_shift(images, c.gripper_shift_pad if is_gripper else c.static_shift_pad)
+        return images
+
+    def _language_mask(self, batch: dict, batch_size: int, device: torch.device) -> Tensor:
+        tasks = batch.get(TASK)
+        if tasks is None:
+            return torch.zeros(batch_size, dtype=torch.bool, device=device)
+        if isinstance(tasks, str):
+            tasks = [tasks] * batch_size
+        return torch.tensor([bool(t.strip()) for t in tasks], dtype=torch.bool, device=device)
+
+    def _has_image_goal(self, batch: dict) -> bool:
+        if self.config.goal_image_encoder == "state":
+            return any(goal_key(k) in batch for k in self.goal_state_keys)
+        return GOAL_IMAGE in batch
+
+    def _image_goal_input(self, batch: dict, augment: bool) -> Tensor:
+        """What MDTModel.image_goal_token takes: a frozen CLIP embedding, a raw image, or a goal state."""
+        if self.config.goal_image_encoder == "state":
+            parts = []
+            for key in self.goal_state_keys:
+                if goal_key(key) not in batch:
+                    raise ValueError(f"state goals need {goal_key(key)!r} in the batch (the raw {key} of the goal frame)")
+                name = module_name(key)
+                mean, std = getattr(self, f"goal_mean_{name}"), getattr(self, f"goal_std_{name}")
+                parts.append((batch[goal_key(key)] - mean) / std.clamp_min(1e-6))
+            return torch.cat(parts, dim=-1)
+        static_key = next((k for k in self.camera_keys if "static" in k), self.camera_keys[0] if self.camera_keys else None)
+        goal = batch[GOAL_IMAGE]
+        if self.goal_image_tower is not None:
+            with torch.no_grad():
+                return self.goal_image_tower(goal)
+        return self._prepare_image(goal, static_key, augment)
+
+    def _text_embeddings(self, batch: dict, rows: Tensor) -> Tensor:
+        """Frozen text embeddings of the given rows, cached per sentence (the tower never changes)."""
+        tasks = [batch[TASK][i] for i in rows.tolist()]
+        missing = sorted({t for t in tasks if t not in self._text_cache})
+        if missing:
+            if OBS_LANGUAGE_TOKENS not in batch:
+                raise ValueError(
+                    f"language goals need {OBS_LANGUAGE_TOKENS!r}: run the batch through MDT's preprocessor "
+                    "(make_mdt_pre_post_processors), which tokenizes 'task'"
+                )
+            first_row = {t: int(rows[tasks.index(t)]) for t in missing}
+            index = torch.tensor([first_row[t] for t in missing], device=batch[OBS_LANGUAGE_TOKENS].device)
+            with torch.no_grad():
+                embeddings = self.language_tower(
+                    batch[OBS_LANGUAGE_TOKENS][index], batch[OBS_LANGUAGE_ATTENTION_MASK][index]
+                )
+            self._text_cache.update(zip(missing, embeddings.float()))
+        return torch.stack([self._text_cache[t] for t in tasks]).to(batch[OBS_LANGUAGE_TOKENS].device)
+
+    def _goal_tokens(self, model: MDTModel, batch: dict) -> Tensor:
+        """Per-sample goal token for inference: language where 'task' is non-empty, else the goal image/state."""
+        any_input = next(v for v in batch.values() if isinstance(v, Tensor))
+        batch_size = batch[self.camera_keys[0]].shape[0] if self.camera_keys else batch[self.state_keys[0]].shape[0]
+        has_language = self._language_mask(batch, batch_size, any_input.device)
+        if not has_language.all() and not self._has_image_goal(batch):
+            raise ValueError(
+                "MDT needs a goal for every sample: a non-empty 'task' string or a goal image "
+                f"({GOAL_IMAGE!r}) / goal state ('goal.state', 'goal.environment_state')"
+            )
+        tokens = None
+        if not has_language.all():
+            tokens = model.image_goal_token(self._image_goal_input(batch, augment=False))
+        if has_language.any():
+            idx = has_language.nonzero(as_tuple=True)[0]
+            language = model.language_goal_token(self._text_embeddings(batch, idx))
+            tokens = language if tokens is None else tokens.index_copy(0, idx, language)
+        return tokens
