@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Set up a fresh machine: Python 3.12 in .venv at the repository root, the project (editable) with its
+# test extra, and FFmpeg's shared libraries for torchcodec. Safe to re-run; it only adds what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+find_python312() {
+  if command -v pyenv >/dev/null 2>&1; then
+    local version
+    version=$(pyenv versions --bare 2>/dev/null | grep -E '^3\.12(\.[0-9]+)?$' | sort -V | tail -n 1 || true)
+    if [ -n "$version" ]; then
+      echo "$(pyenv root)/versions/$version/bin/python3.12"
+      return
+    fi
+  fi
+  for candidate in python3.12 python3; do
+    if command -v "$candidate" >/dev/null 2>&1 &&
+      "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))'; then
+      command -v "$candidate"
+      return
+    fi
+  done
+  echo "error: LeRobot 0.6 needs Python 3.12; install it (e.g. 'pyenv install 3.12') and re-run" >&2
+  exit 1
+}
+
+if [ ! -x .venv/bin/python ]; then
+  python=$(find_python312)
+  echo "creating .venv with $python"
+  "$python" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+.venv/bin/python -m pip install --quiet -e '.[test]'
+
+if ! ldconfig -p 2>/dev/null | grep -q 'libavcodec\.so'; then
+  echo "installing FFmpeg's shared libraries (torchcodec decodes videos with them)"
+  sudo_cmd=""
+  [ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  $sudo_cmd apt-get install -y -qq ffmpeg
+fi
+echo "set-up done: $(.venv/bin/python -c 'import lerobot, torch; print("lerobot", lerobot.__version__, "torch", torch.__version__)')"
