@@ -1,0 +1,528 @@
+"""CALVIN's symbolic task model: initial states, the 1000 evaluation chains, physical start states.
+
+A symbolic state is a dict with CALVIN's keys: `led`, `lightbulb` (0/1), `slider` ("left"/"right"),
+`drawer` ("open"/"closed"), `red_block`, `blue_block`, `pink_block` (where the block is, one of
+`BLOCK_PLACES`) and `grasped` (0/1). Each task has one or more variants (a precondition and an
+effect); a task applies in a state when exactly one variant's precondition holds, as in CALVIN's
+generator (calvin_models/calvin_agent/evaluation/multistep_sequences.py).
+
+`get_sequences` reproduces CALVIN's 1000 chains exactly. CALVIN draws them with numpy's legacy
+RNG: for the i-th initial state it seeds with i and draws 5 distinct task indices (legacy
+`choice(..., replace=False)`, which is the first 5 of a permutation) until it has that state's
+share of valid chains, then shuffles all (state, chain) pairs once with seed 0. Legacy
+`RandomState` streams are frozen across numpy versions, so the same draws give the same list.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from gym_calvin.state import BLOCK_COLORS, BUTTON, DESK, DRAWER, FLOOR, ROBOT, SHELF, SceneState
+from gym_calvin.tasks import TASK_NAMES, check_task_name
+
+SCENES = ("A", "B", "C", "D")
+BLOCK_KEYS = tuple(f"{color}_block" for color in BLOCK_COLORS)
+CHAIN_LENGTH = 5  # multistep_sequences.py seq_len
+NUM_EVAL_CHAINS = 1000  # CALVIN's evaluation protocol
+SHUFFLE_SEED = 0  # multistep_sequences.py temp_seed(0) around the final shuffle
+_PERMUTATION_BATCH = 2048  # a speed knob only: the chains do not depend on it
+
+# The initial-state grid in CALVIN's enumeration order (multistep_sequences.py
+# `possible_conditions`), kept where 1-2 blocks are on the table and at most one per cabinet side.
+INITIAL_STATE_VALUES: dict[str, tuple] = {
+    "led": (0, 1),
+    "lightbulb": (0, 1),
+    "slider": ("right", "left"),
+    "drawer": ("closed", "open"),
+    "red_block": ("table", "slider_right", "slider_left"),
+    "blue_block": ("table", "slider_right", "slider_left"),
+    "pink_block": ("table", "slider_right", "slider_left"),
+    "grasped": (0,),
+}
+BLOCK_PLACES = ("table", "slider_right", "slider_left", "drawer", "grasped", "stacked_top", "stacked_bottom")
+# Every value the keys of any symbolic state can take.
+STATE_VALUES: dict[str, tuple] = {
+    **INITIAL_STATE_VALUES,
+    **{block: BLOCK_PLACES for block in BLOCK_KEYS},
+    "grasped": (0, 1),
+}
+
+# multistep_sequences.py `task_categories`: a chain never repeats a category.
+TASK_CATEGORIES: dict[str, int] = {
+    **{
+        f"{verb}_{c}_block_{d}": 1
+        for verb in ("rotate", "push")
+        for c in BLOCK_COLORS
+        for d in ("right", "left")
+    },
+    "move_slider_left": 2,
+    "move_slider_right": 2,
+    "open_drawer": 3,
+    "close_drawer": 3,
+    **{
+        f"lift_{c}_block_{surface}": category
+        for c in BLOCK_COLORS
+        for surface, category in (("table", 4), ("slider", 5), ("drawer", 6))
+    },
+    "place_in_slider": 7,
+    "place_in_drawer": 7,
+    **{f"turn_{on_off}_{light}": 8 for on_off in ("on", "off") for light in ("lightbulb", "led")},
+    "push_into_drawer": 9,
+    "stack_block": 10,
+    "unstack_block": 11,
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One way a task can apply: every key of `condition` takes one of its allowed values."""
+
+    condition: dict[str, tuple]
+    effect: dict[str, object]
+
+    def holds(self, state: dict) -> bool:
+        return all(state[key] in allowed for key, allowed in self.condition.items())
+
+
+def _task_variants() -> dict[str, tuple[Variant, ...]]:
+    """CALVIN's preconditions and effects (multistep_sequences.py `tasks`)."""
+    free = {"grasped": (0,)}
+    holding = {"grasped": (1,)}
+    variants: dict[str, tuple[Variant, ...]] = {}
+    for block in BLOCK_KEYS:
+        color = block.removesuffix("_block")
+        on_table = Variant({block: ("table",), **free}, {block: "table"})
+        for direction in ("right", "left"):
+            variants[f"rotate_{color}_block_{direction}"] = (on_table,)
+            variants[f"push_{color}_block_{direction}"] = (on_table,)
+        lifted = {block: "grasped", "grasped": 1}
+        variants[f"lift_{color}_block_table"] = (Variant({block: ("table",), **free}, lifted),)
+        # A block in the cabinet can be lifted from the side the door leaves open.
+        variants[f"lift_{color}_block_slider"] = (
+            Variant({block: ("slider_left",), "slider": ("right",), **free}, lifted),
+            Variant({block: ("slider_right",), "slider": ("left",), **free}, lifted),
+        )
+        variants[f"lift_{color}_block_drawer"] = (
+            Variant({block: ("drawer",), "drawer": ("open",), **free}, lifted),
+        )
+    variants["move_slider_left"] = (Variant({"slider": ("right",), **free}, {"slider": "left"}),)
+    variants["move_slider_right"] = (Variant({"slider": ("left",), **free}, {"slider": "right"}),)
+    variants["open_drawer"] = (Variant({"drawer": ("closed",), **free}, {"drawer": "open"}),)
+    variants["close_drawer"] = (Variant({"drawer": ("open",), **free}, {"drawer": "closed"}),)
+    # CALVIN puts a block placed in the cabinet on the side named like the door's position.
+    variants["place_in_slider"] = tuple(
+        Variant({block: ("grasped",), "slider": (side,), **holding}, {block: f"slider_{side}", "grasped": 0})
+        for block in BLOCK_KEYS
+        for side in ("right", "left")
+    )
+    variants["place_in_drawer"] = tuple(
+        Variant({block: ("grasped",), "drawer": ("open",), **holding}, {block: "drawer", "grasped": 0})
+        for block in BLOCK_KEYS
+    )
+    pairs = list(itertools.permutations(BLOCK_KEYS, 2))
+    variants["stack_block"] = tuple(
+        Variant(
+            {top: ("grasped",), bottom: ("table",), **holding},
+            {top: "stacked_top", bottom: "stacked_bottom", "grasped": 0},
+        )
+        for top, bottom in pairs
+    )
+    variants["unstack_block"] = tuple(
+        Variant({top: ("stacked_top",), bottom: ("stacked_bottom",), **free}, {top: "table", bottom: "table"})
+        for top, bottom in pairs
+    )
+    for light in ("lightbulb", "led"):
+        variants[f"turn_on_{light}"] = (Variant({light: (0,), **free}, {light: 1}),)
+        variants[f"turn_off_{light}"] = (Variant({light: (1,), **free}, {light: 0}),)
+    # Only the one block on the table, with the other two in the cabinet, can be pushed in.
+    in_cabinet = ("slider_right", "slider_left")
+    variants["push_into_drawer"] = tuple(
+        Variant(
+            {
+                block: ("table",),
+                **{other: in_cabinet for other in BLOCK_KEYS if other != block},
+                "drawer": ("open",),
+                **free,
+            },
+            {block: "drawer"},
+        )
+        for block in BLOCK_KEYS
+    )
+    return {task: variants[task] for task in TASK_NAMES}
+
+
+TASK_VARIANTS = _task_variants()
+
+
+def _apply(state: dict, task: str) -> dict | None:
+    matching = [variant for variant in TASK_VARIANTS[task] if variant.holds(state)]
+    if len(matching) != 1:
+        return None
+    return {**state, **matching[0].effect}
+
+
+def _is_valid(state: dict, chain: tuple[str, ...]) -> bool:
+    if len({TASK_CATEGORIES[task] for task in chain}) != len(chain):
+        return False
+    for task in chain:
+        state = _apply(state, task)
+        if state is None:
+            return False
+    return True
+
+
+def next_state(state: dict, task: str) -> dict | None:
+    """The symbolic state after `task`, or None where it does not apply (no variant, or more than
+    one, holds)."""
+    check_task_name(task)
+    _check_symbolic_values(state)
+    return _apply(state, task)
+
+
+def is_valid_chain(state: dict, chain: tuple[str, ...]) -> bool:
+    """Every task applies in turn and no two tasks share a category."""
+    for task in chain:
+        check_task_name(task)
+    _check_symbolic_values(state)
+    return _is_valid(state, chain)
+
+
+def initial_states() -> list[dict]:
+    """CALVIN's 192 evaluation initial states, in CALVIN's order."""
+    states = []
+    for values in itertools.product(*INITIAL_STATE_VALUES.values()):
+        state = dict(zip(INITIAL_STATE_VALUES, values, strict=True))
+        places = [state[block] for block in BLOCK_KEYS]
+        if (
+            places.count("table") in (1, 2)
+            and places.count("slider_right") < 2
+            and places.count("slider_left") < 2
+        ):
+            states.append(state)
+    return states
+
+
+def _valid_openings(state: dict) -> np.ndarray:
+    """(34, 34) bool: whether a chain may start with task a then task b."""
+    n = len(TASK_NAMES)
+    valid = np.zeros((n, n), dtype=bool)
+    for a, first in enumerate(TASK_NAMES):
+        after = _apply(state, first)
+        if after is None:
+            continue
+        for b, second in enumerate(TASK_NAMES):
+            valid[a, b] = (
+                TASK_CATEGORIES[first] != TASK_CATEGORIES[second] and _apply(after, second) is not None
+            )
+    return valid
+
+
+def _chains_for_state(state: dict, count: int, seed: int) -> list[tuple[str, ...]]:
+    """CALVIN's draws for one initial state: a legacy-seeded stream of permutations of the task
+    indices; the first 5 of each is a candidate chain, kept if valid, until `count` are kept."""
+    rng = np.random.RandomState(seed)
+    task_ids = np.arange(len(TASK_NAMES))
+    valid_openings = _valid_openings(state)
+    # Permutations are made a batch at a time, each by an in-place legacy shuffle of a fresh arange
+    # (the same draws as `permutation`); most fail on their first two tasks, tested in one numpy step.
+    batch = np.tile(task_ids, (_PERMUTATION_BATCH, 1))
+    rows = list(batch)
+    chains = []
+    while len(chains) < count:
+        batch[:] = task_ids
+        for row in rows:
+            rng.shuffle(row)
+        for k in np.flatnonzero(valid_openings[batch[:, 0], batch[:, 1]]):
+            chain = tuple(TASK_NAMES[i] for i in batch[k, :CHAIN_LENGTH])
+            if _is_valid(state, chain):
+                chains.append(chain)
+                if len(chains) == count:
+                    break
+    return chains
+
+
+@functools.lru_cache(maxsize=4)
+def _sequences(num_sequences: int) -> tuple[tuple[tuple[tuple[str, object], ...], tuple[str, ...]], ...]:
+    states = initial_states()
+    # As np.array_split splits: the first (n % 192) states get one chain more than the others.
+    base, extra = divmod(num_sequences, len(states))
+    pairs = [
+        (tuple(state.items()), chain)
+        for index, state in enumerate(states)
+        for chain in _chains_for_state(state, base + (index < extra), seed=index)
+    ]
+    np.random.RandomState(SHUFFLE_SEED).shuffle(pairs)
+    return tuple(pairs)
+
+
+def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[dict, tuple[str, ...]]]:
+    """CALVIN's evaluation chains, (symbolic initial state, 5 task names), exactly CALVIN's list."""
+    if not isinstance(num_sequences, int) or num_sequences < 1:
+        raise ValueError(f"num_sequences must be a positive int, got {num_sequences!r}")
+    return [(dict(state), chain) for state, chain in _sequences(num_sequences)]
+
+
+# ---- single-task start states ----
+
+
+def _fits_slots(state: dict) -> bool:
+    """At most two blocks on the table slots, one per cabinet side and one in the drawer."""
+    places = [state[block] for block in BLOCK_KEYS]
+    on_table = places.count("table") + places.count("stacked_bottom")
+    return on_table <= 2 and all(places.count(p) <= 1 for p in ("slider_left", "slider_right", "drawer"))
+
+
+@functools.cache
+def _reachable_states(max_tasks: int) -> tuple[dict, ...]:
+    """States reachable from CALVIN's initial states by at most `max_tasks` tasks, sorted."""
+    seen = {tuple(state.items()) for state in initial_states()}
+    frontier = [dict(items) for items in seen]
+    for _ in range(max_tasks):
+        successors = []
+        for state in frontier:
+            for task in TASK_NAMES:
+                after = _apply(state, task)
+                if after is not None and tuple(after.items()) not in seen:
+                    seen.add(tuple(after.items()))
+                    successors.append(after)
+        frontier = successors
+    return tuple(dict(items) for items in sorted(seen, key=lambda items: [str(v) for _, v in items]))
+
+
+@functools.cache
+def _task_start_states(task: str) -> tuple[dict, ...]:
+    return tuple(s for s in _reachable_states(max_tasks=2) if _fits_slots(s) and _apply(s, task) is not None)
+
+
+def sample_task_initial_state(task: str, rng: np.random.Generator) -> dict:
+    """A random symbolic state in which `task` applies, for single-task evaluation.
+
+    Drawn uniformly from the states reachable from CALVIN's 192 initial states by at most two tasks
+    (so a block can be in the drawer, in the gripper or on another block) whose blocks fit the
+    physical slots of `initial_scene_obs`. For place_in_slider, place_in_drawer and stack_block one
+    block is "grasped": `grasped_block` names it, `initial_scene_obs` puts it at the neutral
+    tool-centre point, and the env must close the gripper on it before the subtask starts.
+    """
+    check_task_name(task)
+    candidates = _task_start_states(task)
+    return dict(candidates[rng.integers(len(candidates))])
+
+
+def grasped_block(state: dict) -> str | None:
+    """The colour of the block the symbolic state has in the gripper, if any."""
+    held = [block.removesuffix("_block") for block in BLOCK_KEYS if state[block] == "grasped"]
+    return held[0] if held else None
+
+
+# ---- symbolic -> physical ----
+
+# calvin_models/calvin_agent/evaluation/utils.py get_env_state_for_initial_condition (scene D); the
+# slider's "left" is the joint's upper limit, which differs per scene (calvin_table_{A..D} URDFs).
+SLIDER_LEFT_JOINT = {"A": 0.28, "B": 0.304, "C": 0.24, "D": 0.28}
+DRAWER_OPEN_JOINT = 0.22
+SWITCH_ON_JOINT = 0.088
+BLOCK_YAW_RANGE = (np.pi / 2 - np.pi / 8, np.pi / 2 + np.pi / 8)
+D_TABLE_SLOTS = ((0.05, -0.12, 0.46), (0.23, -0.12, 0.46))
+D_CABINET_SLOTS = {"slider_left": (-0.2409, 0.0924, 0.461), "slider_right": (0.0703, 0.0924, 0.461)}
+BLOCK_HEIGHT = 0.04  # every CALVIN block is 4 cm tall (calvin_env data/blocks)
+
+# Block sampling surfaces per scene, ((x_min, x_max), (y_min, y_max)), from calvin_env
+# conf/scene/calvin_scene_{A,B,C,D}.yaml `surfaces`.
+SURFACES = {
+    "A": {
+        "table": ((-0.2, 0.35), (-0.15, -0.03)),
+        "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
+        "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
+    },
+    "B": {
+        "table": ((-0.35, 0.15), (-0.15, -0.03)),
+        "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
+        "slider_right": ((0.15, 0.33), (0.05, 0.12)),
+    },
+    "C": {
+        "table": ((0.0, 0.35), (-0.15, -0.03)),
+        "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
+        "slider_right": ((0.15, 0.30), (0.05, 0.12)),
+    },
+    "D": {
+        "table": ((0.0, 0.35), (-0.15, -0.03)),
+        "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
+        "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
+    },
+}
+
+# Drawer box per scene: centre x (calvin_table_{A..D} drawer joint origin x 0.8 scaling); centre y
+# at joint 0 and floor top (calvin_table_D drawer_link mesh bounds x 0.8).
+DRAWER_CENTER_X = {"A": 0.10, "B": 0.18, "C": 0.10, "D": 0.18}
+DRAWER_CENTER_Y_CLOSED = -0.10
+DRAWER_FLOOR_Z = 0.342
+
+# The robot's neutral tool-centre point and yaw (calvin utils.py robot_obs). A grasped block sits
+# there with the tool's yaw, so that the fingers close across its 4 cm side.
+NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
+NEUTRAL_TCP_YAW = 1.50013585
+
+# The order of the blocks in scene_obs per scene (the movable objects in calvin_scene_{A..D}.yaml).
+SCENE_BLOCK_ORDER = {
+    "A": ("pink", "blue", "red"),
+    "B": ("red", "blue", "pink"),
+    "C": ("blue", "red", "pink"),
+    "D": ("red", "blue", "pink"),
+}
+
+
+def _check_scene(scene: str) -> None:
+    if scene not in SCENES:
+        raise ValueError(f"unknown CALVIN scene {scene!r}; valid scenes: {', '.join(SCENES)}")
+
+
+def block_order(scene: str) -> tuple[str, str, str]:
+    """The colours of the three blocks in the order CALVIN's scene_obs lists them in `scene`."""
+    _check_scene(scene)
+    return SCENE_BLOCK_ORDER[scene]
+
+
+def _scene_slot(scene: str, surface: str, d_slot: tuple[float, float, float]) -> np.ndarray:
+    """CALVIN gives start slots for scene D only; elsewhere a slot sits at the same relative
+    position inside that scene's sampling surface as the D slot inside D's surface."""
+    (dx0, dx1), (dy0, dy1) = SURFACES["D"][surface]
+    (x0, x1), (y0, y1) = SURFACES[scene][surface]
+    fx = (d_slot[0] - dx0) / (dx1 - dx0)
+    fy = (d_slot[1] - dy0) / (dy1 - dy0)
+    return np.array([x0 + fx * (x1 - x0), y0 + fy * (y1 - y0), d_slot[2]])
+
+
+def block_slots(scene: str) -> dict[str, np.ndarray]:
+    """Block start positions in `scene`: "table" (2, 3), "slider_left" (3,), "slider_right" (3,)."""
+    _check_scene(scene)
+    return {
+        "table": np.stack([_scene_slot(scene, "table", slot) for slot in D_TABLE_SLOTS]),
+        **{side: _scene_slot(scene, side, slot) for side, slot in D_CABINET_SLOTS.items()},
+    }
+
+
+def _check_symbolic_values(state: dict) -> None:
+    for key, allowed in STATE_VALUES.items():
+        if key not in state:
+            raise ValueError(f"symbolic state lacks {key!r}; it needs the keys {list(STATE_VALUES)}")
+        if state[key] not in allowed:
+            raise ValueError(f"symbolic state has {key}={state[key]!r}; allowed values: {allowed}")
+
+
+def _check_placeable(state: dict) -> None:
+    _check_symbolic_values(state)
+    places = [state[block] for block in BLOCK_KEYS]
+    if not _fits_slots(state):
+        raise ValueError(
+            f"symbolic state {state} does not fit the block slots "
+            "(two on the table, one per cabinet side, one in the drawer)"
+        )
+    if (
+        places.count("grasped") != state["grasped"]
+        or places.count("stacked_top") > 1
+        or places.count("stacked_top") != places.count("stacked_bottom")
+    ):
+        raise ValueError(f"symbolic state {state} has an impossible grasp or stack")
+
+
+def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator) -> np.ndarray:
+    """CALVIN's physical start state (24,) for a symbolic state, blocks in `block_order(scene)`.
+
+    Joints and lights as in CALVIN's evaluation; table blocks take the two table slots in random
+    order, cabinet blocks the slot of their side; every block gets a yaw uniform in
+    [pi/2 - pi/8, pi/2 + pi/8]. Beyond CALVIN's 192 initial states: a "drawer" block lies in the
+    middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
+    slot), a "grasped" block at the neutral tool-centre point with the tool's yaw.
+    """
+    _check_scene(scene)
+    _check_placeable(initial_state)
+    slots = block_slots(scene)
+    drawer_joint = DRAWER_OPEN_JOINT if initial_state["drawer"] == "open" else 0.0
+    table_slots = iter(rng.permutation(slots["table"]))
+    yaws = {color: rng.uniform(*BLOCK_YAW_RANGE) for color in BLOCK_COLORS}
+    positions: dict[str, np.ndarray] = {}
+    for color in BLOCK_COLORS:
+        place = initial_state[f"{color}_block"]
+        if place in ("table", "stacked_bottom"):
+            positions[color] = next(table_slots)
+        elif place in ("slider_left", "slider_right"):
+            positions[color] = slots[place]
+        elif place == "drawer":
+            positions[color] = np.array(
+                [
+                    DRAWER_CENTER_X[scene],
+                    DRAWER_CENTER_Y_CLOSED - drawer_joint,
+                    DRAWER_FLOOR_Z + BLOCK_HEIGHT / 2,
+                ]
+            )
+        elif place == "grasped":
+            positions[color], yaws[color] = np.array(NEUTRAL_TCP_POS), NEUTRAL_TCP_YAW
+    for color in BLOCK_COLORS:
+        if initial_state[f"{color}_block"] == "stacked_top":
+            bottom = next(c for c in BLOCK_COLORS if initial_state[f"{c}_block"] == "stacked_bottom")
+            positions[color] = positions[bottom] + (0.0, 0.0, BLOCK_HEIGHT)
+
+    scene_obs = np.zeros(24)
+    scene_obs[0] = SLIDER_LEFT_JOINT[scene] if initial_state["slider"] == "left" else 0.0
+    scene_obs[1] = drawer_joint
+    scene_obs[3] = SWITCH_ON_JOINT if initial_state["lightbulb"] == 1 else 0.0
+    scene_obs[4] = initial_state["lightbulb"]
+    scene_obs[5] = initial_state["led"]
+    for i, color in enumerate(SCENE_BLOCK_ORDER[scene]):
+        scene_obs[6 + 6 * i : 9 + 6 * i] = positions[color]
+        scene_obs[11 + 6 * i] = yaws[color]
+    return scene_obs
+
+
+# ---- physical -> symbolic ----
+
+SLIDER_LEFT_ABOVE = 0.14  # half the A/D slide range: past this the door counts as "left"
+DRAWER_OPEN_ABOVE = DRAWER_OPEN_JOINT / 2
+STACK_MIN_DZ = BLOCK_HEIGHT / 2  # a block resting on another sits one block height higher
+
+
+def _cabinet_side(scene: str, x: float) -> str:
+    """The cabinet side whose sampling surface centre is nearer in x."""
+    (l0, l1), _ = SURFACES[scene]["slider_left"]
+    (r0, r1), _ = SURFACES[scene]["slider_right"]
+    return "slider_left" if abs(x - (l0 + l1) / 2) < abs(x - (r0 + r1) / 2) else "slider_right"
+
+
+def block_place(state: SceneState, color: str, scene: str = "D") -> str:
+    """Where a block is, as one of `BLOCK_PLACES`, or "floor" / "unknown" (CALVIN has no symbol
+    for those; no task applies to such a block)."""
+    block = state.blocks[color]
+    if block.contacts == {ROBOT}:
+        return "grasped"
+    touching = [c for c in BLOCK_COLORS if c != color and f"{c}_block" in block.contacts]
+    if any(state.blocks[c].pos[2] - block.pos[2] > STACK_MIN_DZ for c in touching):
+        return "stacked_bottom"
+    if touching and all(block.pos[2] - state.blocks[c].pos[2] > STACK_MIN_DZ for c in touching):
+        return "stacked_top"
+    if DRAWER in block.contacts:
+        return "drawer"
+    if SHELF in block.contacts:
+        return _cabinet_side(scene, float(block.pos[0]))
+    if DESK in block.contacts or BUTTON in block.contacts:
+        return "table"
+    if FLOOR in block.contacts:
+        return "floor"
+    return "unknown"
+
+
+def symbolic_state(state: SceneState, scene: str = "D") -> dict:
+    """The symbolic state (CALVIN's keys) of a physical scene; `scene` tells the cabinet sides apart."""
+    _check_scene(scene)
+    places = {f"{color}_block": block_place(state, color, scene) for color in BLOCK_COLORS}
+    return {
+        "led": int(state.led),
+        "lightbulb": int(state.lightbulb),
+        "slider": "left" if state.slider > SLIDER_LEFT_ABOVE else "right",
+        "drawer": "open" if state.drawer > DRAWER_OPEN_ABOVE else "closed",
+        **places,
+        "grasped": int("grasped" in places.values()),
+    }

@@ -1,0 +1,225 @@
+"""CALVIN's 34 task oracles.
+
+A task is done when the scene changed in a defining way between the start of the subtask and now.
+Every oracle is a pure function of two `SceneState` snapshots; the thresholds are CALVIN's
+(mees/calvin_env `conf/tasks/new_playtable_tasks.yaml` and `calvin_env/envs/tasks.py`).
+
+Two differences from CALVIN follow from what a `SceneState` holds:
+- CALVIN's `place_*` reads the robot's own contact list ("the robot touches exactly one body");
+  here the robot's contacts are the blocks whose contacts include "robot", so a robot that holds a
+  block while also touching the desk still counts as holding exactly one block.
+- CALVIN's `stack_block`/`unstack_block` also bound the angular velocity; a `SceneState` carries
+  only the linear one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+
+from gym_calvin.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, ROBOT, SHELF, SceneState
+
+# The order is CALVIN's (calvin_models/calvin_agent/evaluation/multistep_sequences.py `tasks`);
+# the chain generator draws task indices into this tuple, so the order is part of the benchmark.
+TASK_NAMES: tuple[str, ...] = (
+    *(f"rotate_{c}_block_{d}" for c in BLOCK_COLORS for d in ("right", "left")),
+    *(f"push_{c}_block_{d}" for c in BLOCK_COLORS for d in ("right", "left")),
+    "move_slider_left",
+    "move_slider_right",
+    "open_drawer",
+    "close_drawer",
+    *(f"lift_{c}_block_{s}" for c in BLOCK_COLORS for s in ("table", "slider", "drawer")),
+    "place_in_slider",
+    "place_in_drawer",
+    "stack_block",
+    "unstack_block",
+    "turn_on_lightbulb",
+    "turn_off_lightbulb",
+    "turn_on_led",
+    "turn_off_led",
+    "push_into_drawer",
+)
+
+# Thresholds from calvin_env conf/tasks/new_playtable_tasks.yaml and the defaults in
+# calvin_env/envs/tasks.py.
+ROTATE_MIN_DEG = 60.0  # rotate_object z_degrees
+ROTATE_MAX_DEG = 180.0  # rotate_object z_threshold
+ROTATE_TILT_MAX_DEG = 30.0  # rotate_object x_y_threshold
+ROTATE_MAX_MOVE = 0.1  # rotate_object movement_threshold, m
+PUSH_MIN_DX = 0.1  # push_object x_direction, m
+SLIDER_MIN_MOVE = 0.15  # move_door_rel base__slide, m
+DRAWER_MIN_MOVE = 0.12  # move_door_rel base__drawer, m
+LIFT_MIN_DZ = {"table": 0.05, "slider": 0.03, "drawer": 0.05}  # lift_object z_direction, m
+STACK_MAX_VEL = 1.0  # stack_objects / unstack_objects max_vel, m/s
+
+# Which contact part a block rests on for lift_{color}_block_{surface}.
+LIFT_SURFACES = {"table": DESK, "slider": SHELF, "drawer": DRAWER}
+
+TaskOracle = Callable[[SceneState, SceneState], bool]
+
+
+def _rotation_matrix(euler: np.ndarray) -> np.ndarray:
+    """PyBullet's Euler convention: roll about world x, then pitch about y, then yaw about z."""
+    cr, cp, cy = np.cos(euler)
+    sr, sp, sy = np.sin(euler)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def relative_rotation_deg(start_euler: np.ndarray, now_euler: np.ndarray) -> np.ndarray:
+    """Euler xyz (degrees) of the world-frame rotation that takes the start orientation to now."""
+    r = _rotation_matrix(now_euler) @ _rotation_matrix(start_euler).T
+    x = math.atan2(r[2, 1], r[2, 2])
+    y = math.asin(float(np.clip(-r[2, 0], -1.0, 1.0)))
+    z = math.atan2(r[1, 0], r[0, 0])
+    return np.degrees([x, y, z])
+
+
+def rotate_block(color: str, direction: str, start: SceneState, now: SceneState) -> bool:
+    """Turned about z by 60-180 deg (left = counter-clockwise), barely tilted or moved, and resting
+    on something other than the robot at the end."""
+    block_start, block_now = start.blocks[color], now.blocks[color]
+    if np.linalg.norm(block_now.pos - block_start.pos) > ROTATE_MAX_MOVE:
+        return False
+    if not block_now.contacts - {ROBOT}:
+        return False
+    x, y, z = relative_rotation_deg(block_start.euler, block_now.euler)
+    if direction == "left":
+        turned = ROTATE_MIN_DEG < z < ROTATE_MAX_DEG
+    else:
+        turned = -ROTATE_MAX_DEG < z < -ROTATE_MIN_DEG
+    return turned and abs(x) < ROTATE_TILT_MAX_DEG and abs(y) < ROTATE_TILT_MAX_DEG
+
+
+def push_block(color: str, direction: str, start: SceneState, now: SceneState) -> bool:
+    """Moved more than 0.1 m along world x (right = +x) while keeping its supports: it touches
+    something besides the robot at both ends and everything it touched at the start."""
+    block_start, block_now = start.blocks[color], now.blocks[color]
+    support_start = block_start.contacts - {ROBOT}
+    support_now = block_now.contacts - {ROBOT}
+    if not support_start or not support_now or not support_start <= support_now:
+        return False
+    dx = block_now.pos[0] - block_start.pos[0]
+    return dx > PUSH_MIN_DX if direction == "right" else dx < -PUSH_MIN_DX
+
+
+def move_joint(joint: str, min_change: float, start: SceneState, now: SceneState) -> bool:
+    """The joint moved by more than `min_change` (a signed threshold)."""
+    change = getattr(now, joint) - getattr(start, joint)
+    return change > min_change if min_change > 0 else change < min_change
+
+
+def lift_block(color: str, surface: str, start: SceneState, now: SceneState) -> bool:
+    """Rested on `surface` at the start, is now held up by the robot alone and is higher."""
+    block_start, block_now = start.blocks[color], now.blocks[color]
+    return (
+        LIFT_SURFACES[surface] in block_start.contacts
+        and block_now.contacts == {ROBOT}
+        and block_now.pos[2] - block_start.pos[2] > LIFT_MIN_DZ[surface]
+    )
+
+
+def held_block(state: SceneState) -> str | None:
+    """The colour of the one block that touches the robot and nothing else, if there is exactly one
+    block the robot touches."""
+    touched = [color for color, block in state.blocks.items() if ROBOT in block.contacts]
+    if len(touched) != 1 or state.blocks[touched[0]].contacts != {ROBOT}:
+        return None
+    return touched[0]
+
+
+def place_block(destination: str, start: SceneState, now: SceneState) -> bool:
+    """The block the robot held alone at the start is released and touches `destination`."""
+    color = held_block(start)
+    if color is None:
+        return False
+    contacts_now = now.blocks[color].contacts
+    return ROBOT not in contacts_now and destination in contacts_now
+
+
+def push_into_drawer(start: SceneState, now: SceneState) -> bool:
+    """Some block went from lying on the desk alone into the drawer without the robot touching it
+    at either end."""
+    for color in start.blocks:
+        contacts_start, contacts_now = start.blocks[color].contacts, now.blocks[color].contacts
+        if ROBOT not in contacts_start | contacts_now and contacts_start == {DESK} and DRAWER in contacts_now:
+            return True
+    return False
+
+
+def stack_block(start: SceneState, now: SceneState) -> bool:
+    """Some block that touched no block at the start now rests on blocks only, nearly at rest."""
+    blocks = set(BLOCK_PARTS)
+    for color in start.blocks:
+        block_now = now.blocks[color]
+        if (
+            not start.blocks[color].contacts & blocks
+            and block_now.contacts & blocks
+            and block_now.contacts <= blocks
+            and np.all(np.abs(block_now.lin_vel) < STACK_MAX_VEL)
+        ):
+            return True
+    return False
+
+
+def unstack_block(start: SceneState, now: SceneState) -> bool:
+    """Some block that touched blocks only at the start (nearly at rest) touches no block now."""
+    blocks = set(BLOCK_PARTS)
+    for color in start.blocks:
+        block_start = start.blocks[color]
+        if (
+            block_start.contacts & blocks
+            and block_start.contacts <= blocks
+            and not now.blocks[color].contacts & blocks
+            and np.all(np.abs(block_start.lin_vel) < STACK_MAX_VEL)
+        ):
+            return True
+    return False
+
+
+def toggle_light(light: str, turn_on: bool, start: SceneState, now: SceneState) -> bool:
+    """The light's logical state went off -> on (or on -> off)."""
+    return getattr(start, light) == int(not turn_on) and getattr(now, light) == int(turn_on)
+
+
+def _oracles() -> dict[str, TaskOracle]:
+    oracles: dict[str, TaskOracle] = {}
+    for color in BLOCK_COLORS:
+        for direction in ("right", "left"):
+            oracles[f"rotate_{color}_block_{direction}"] = partial(rotate_block, color, direction)
+            oracles[f"push_{color}_block_{direction}"] = partial(push_block, color, direction)
+        for surface in LIFT_SURFACES:
+            oracles[f"lift_{color}_block_{surface}"] = partial(lift_block, color, surface)
+    oracles["move_slider_left"] = partial(move_joint, "slider", SLIDER_MIN_MOVE)
+    oracles["move_slider_right"] = partial(move_joint, "slider", -SLIDER_MIN_MOVE)
+    oracles["open_drawer"] = partial(move_joint, "drawer", DRAWER_MIN_MOVE)
+    oracles["close_drawer"] = partial(move_joint, "drawer", -DRAWER_MIN_MOVE)
+    oracles["place_in_slider"] = partial(place_block, SHELF)
+    oracles["place_in_drawer"] = partial(place_block, DRAWER)
+    oracles["push_into_drawer"] = push_into_drawer
+    oracles["stack_block"] = stack_block
+    oracles["unstack_block"] = unstack_block
+    for light in ("lightbulb", "led"):
+        oracles[f"turn_on_{light}"] = partial(toggle_light, light, True)
+        oracles[f"turn_off_{light}"] = partial(toggle_light, light, False)
+    assert set(oracles) == set(TASK_NAMES)
+    return oracles
+
+
+TASK_ORACLES: dict[str, TaskOracle] = _oracles()
+
+
+def check_task_name(task: str) -> None:
+    if task not in TASK_ORACLES:
+        raise ValueError(f"unknown CALVIN task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+
+
+def is_task_done(task: str, start: SceneState, now: SceneState) -> bool:
+    """Whether `task` was completed between the subtask's start state and the current state."""
+    check_task_name(task)
+    return TASK_ORACLES[task](start, now)

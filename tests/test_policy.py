@@ -1,0 +1,222 @@
+"""MDTConfig presets, MDTPolicy shapes, learning, save/load and bad input (small random models)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import draccus
+import pytest
+import torch
+from lerobot.processor import PolicyProcessorPipeline
+from policy_helpers import GRIPPER, STATIC, raw_batch, tiny_config, tiny_policy
+
+from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
+from lerobot_mdt.modeling_mdt import MDTModel
+
+ALL_PRESETS = sorted(PRESETS)
+
+
+def test_plugin_is_discovered_by_lerobot_in_a_fresh_process():
+    code = (
+        "from lerobot.utils.import_utils import register_third_party_plugins\n"
+        "register_third_party_plugins()\n"
+        "from lerobot.policies.factory import make_policy_config, get_policy_class\n"
+        "c = make_policy_config('mdt', preset='paper_abcd')\n"
+        "print(type(c).__name__, c.n_decoder_layers, get_policy_class('mdt').__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-3:] == ["MDTConfig", "7", "MDTPolicy"]
+
+
+def test_preset_sets_fields_and_explicit_values_win():
+    assert MDTConfig().preset == "paper_d"
+    abcd = MDTConfig(preset="paper_abcd")
+    assert (abcd.hidden_dim, abcd.n_decoder_layers, abcd.n_heads) == (768, 7, 12)
+    assert MDTConfig(preset="paper_abcd", n_decoder_layers=3).n_decoder_layers == 3
+    cli = draccus.parse(MDTConfig, args=["--preset=code_mdt", "--hidden_dim=256"])
+    assert (cli.preset, cli.hidden_dim, cli.sigma_conditioning, cli.vision_encoder) == ("code_mdt", 256, "adaln", "resnet18")
+    assert MDTConfig().push_to_hub is False
+
+
+def test_unknown_preset_and_bad_choices_are_named():
+    with pytest.raises(ValueError, match="paper_d"):
+        MDTConfig(preset="papr_d")
+    with pytest.raises(ValueError, match="sampler"):
+        MDTConfig(sampler="dpm++")
+
+
+@pytest.mark.parametrize(("preset", "paper_count"), [("paper_d", 86.2e6), ("paper_abcd", 98.0e6)])
+def test_trainable_parameters_match_the_paper_table_3(preset, paper_count):
+    config = MDTConfig(
+        preset=preset, input_features=tiny_config("code_mdt").input_features,
+        output_features=tiny_config().output_features, clip_pretrained=None,
+    )
+    policy = MDTPolicy(config)
+    trainable = policy.trainable_parameter_count()
+    assert abs(trainable - paper_count) / paper_count < 0.02, trainable
+    assert sum(p.numel() for p in policy.parameters() if p.requires_grad) == trainable
+    assert policy.frozen_parameter_count() > 100e6  # frozen Voltron + CLIP towers
+
+
+@pytest.mark.parametrize("preset", ALL_PRESETS)
+def test_shapes_of_forward_select_action_and_chunk_for_every_preset(preset):
+    policy, pre, _ = tiny_policy(preset)
+    batch = pre(raw_batch(policy.config))
+    policy.train()
+    loss, info = policy.forward(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert {"loss_image_goal", "loss_language_goal", "loss_alignment"} <= set(info)
+    loss.backward()
+    assert all(p.grad is None for p in policy.language_tower.parameters())
+    policy.eval()
+    chunk = policy.predict_action_chunk(pre(raw_batch(policy.config)))
+    assert chunk.shape == (4, 10, 7) and chunk.dtype == torch.float32
+    action = policy.select_action(pre(raw_batch(policy.config)))
+    assert action.shape == (4, 7)
+    assert set(action[:, -1].tolist()) <= {-1.0, 1.0}
+
+
+def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
+    policy, pre, _ = tiny_policy("cpu", n_action_steps=5)
+    policy.eval()
+    calls = []
+    original = policy.predict_action_chunk
+    policy.predict_action_chunk = lambda batch: calls.append(1) or original(batch)
+    batch = pre(raw_batch(policy.config, tasks=["open the drawer"] * 4))
+    for _ in range(7):
+        policy.select_action(batch)
+    assert len(calls) == 2  # steps 0 and 5
+    policy.select_action(pre(raw_batch(policy.config, tasks=["close the drawer"] * 4)))
+    assert len(calls) == 3
+
+
+def test_image_goal_inference_without_language():
+    policy, pre, _ = tiny_policy("code_mdt")
+    policy.eval()
+    batch = pre(raw_batch(policy.config, tasks=["", "", "", ""]))
+    torch.manual_seed(0)
+    a = policy.predict_action_chunk(batch)
+    batch["observation.goal.image"] = torch.rand_like(batch["observation.goal.image"])
+    torch.manual_seed(0)
+    b = policy.predict_action_chunk(batch)
+    assert not torch.allclose(a, b)  # the goal image steers the actions
+
+
+def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_token():
+    for preset, expected in (("cpu", 1), ("paper_d", 10)):
+        policy, pre, _ = tiny_policy(preset)
+        policy.eval()
+        calls = []
+        policy.acting_model().encoder.register_forward_hook(lambda *_: calls.append(1))
+        policy.predict_action_chunk(pre(raw_batch(policy.config)))
+        assert len(calls) == expected, preset
+
+
+def test_a_tiny_model_overfits_one_batch():
+    torch.manual_seed(0)
+    policy, pre, _ = tiny_policy("cpu", attn_dropout=0.0, resid_dropout=0.0, mlp_dropout=0.0, hidden_dim=64)
+    batch = pre(raw_batch(policy.config, batch_size=8, tasks=[""] * 8))  # goal-state pass only: half the cost
+
+    def mean_loss() -> float:
+        torch.manual_seed(1)
+        with torch.no_grad():
+            return sum(policy.forward(batch)[0].item() for _ in range(10)) / 10
+
+    policy.train()
+    before = mean_loss()
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=3e-3)
+    for _ in range(500):
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        policy.update()
+    after = mean_loss()
+    print(f"overfit: loss {before:.3f} -> {after:.4f}")
+    assert after < before / 10
+
+
+def test_ema_follows_the_weights_and_is_used_in_eval():
+    policy, pre, _ = tiny_policy("cpu")
+    batch = pre(raw_batch(policy.config))
+    optimizer = torch.optim.SGD(policy.model.parameters(), lr=0.1)
+    policy.train()
+    for _ in range(3):
+        optimizer.zero_grad()
+        policy.forward(batch)[0].backward()
+        optimizer.step()
+        policy.update()
+    assert int(policy.ema_updates) == 3
+    assert policy.acting_model() is policy.model
+    policy.eval()
+    assert policy.acting_model() is policy.ema_model
+    w, ema = policy.model.action_out.weight, policy.ema_model.action_out.weight
+    assert not torch.equal(w, ema)
+
+
+def test_save_and_from_pretrained_give_identical_actions(tmp_path):
+    policy, pre, post = tiny_policy("code_mdt")
+    batch = pre(raw_batch(policy.config))
+    policy.train()
+    policy.forward(batch)[0].backward()
+    policy.update()
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    reloaded = MDTPolicy.from_pretrained(tmp_path)
+    reloaded.eval()
+    assert isinstance(reloaded.config, MDTConfig) and reloaded.config.preset == "code_mdt"
+    torch.manual_seed(3)
+    expected = policy.predict_action_chunk(batch)
+    torch.manual_seed(3)
+    assert torch.equal(reloaded.predict_action_chunk(batch), expected)
+    reloaded_pre = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
+    again = reloaded_pre(raw_batch(policy.config))
+    assert torch.equal(again["observation.language.tokens"], batch["observation.language.tokens"])
+
+
+def test_missing_camera_wrong_size_and_nan_actions_are_named():
+    policy, pre, _ = tiny_policy("code_mdt")
+    batch = pre(raw_batch(policy.config))
+    del batch[GRIPPER]
+    with pytest.raises(ValueError, match="observation.images.gripper"):
+        policy.forward(batch)
+    batch = pre(raw_batch(policy.config))
+    batch[STATIC] = torch.rand(4, 3, 100, 100)
+    with pytest.raises(ValueError, match=r"observation.images.static.*\(3, 200, 200\)"):
+        policy.forward(batch)
+    batch = pre(raw_batch(policy.config))
+    batch["action"][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        policy.forward(batch)
+
+
+def test_config_without_the_camera_it_names_is_refused():
+    with pytest.raises(ValueError, match="observation.images.wrist"):
+        MDTPolicy(tiny_config("code_mdt", camera_keys=["observation.images.wrist"]))
+
+
+def test_a_sample_without_any_goal_is_refused():
+    policy, pre, _ = tiny_policy("cpu")
+    batch = pre(raw_batch(policy.config))
+    del batch["observation.goal.state"], batch["observation.goal.environment_state"]
+    with pytest.raises(ValueError, match="needs a goal"):
+        policy.forward(batch)
+
+
+def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    DiffusionConfig(
+        input_features=tiny_config("code_mdt").input_features, output_features=tiny_config().output_features
+    ).save_pretrained(tmp_path)
+    with pytest.raises(TypeError, match="diffusion"):
+        MDTPolicy.from_pretrained(tmp_path)
+
+
+def test_causal_cross_attention_flag_reaches_the_decoder():
+    model: MDTModel = tiny_policy("cpu", causal_cross_attention=True)[0].model
+    assert all(block.causal_cross_attention for block in model.decoder.blocks)
