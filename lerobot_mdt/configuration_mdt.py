@@ -116,6 +116,8 @@ LANGUAGE_ENCODERS = ("clip", "sentence_transformer")
 GOAL_IMAGE_ENCODERS = ("clip", "resnet18", "state")
 SIGMA_CONDITIONINGS = ("token", "adaln")
 GOAL_PROJECTIONS = ("linear", "mlp")
+GOAL_MODALITIES = ("both", "language_only", "vision_only")
+GOAL_SAMPLINGS = ("geometric", "uniform")
 SAMPLER_NAMES = ("ddim", "euler", "euler_ancestral", "heun")
 SCHEDULE_NAMES = ("exponential", "karras", "linear")
 
@@ -218,6 +220,20 @@ class MDTConfig(PreTrainedConfig):
     alignment_init_logit_scale: float = math.log(1 / 0.07)
     alignment_projection_dim: int | None = None  # width of the InfoNCE projection head (preset)
 
+    # Goals from play (mdt.md, the code's rule): a future frame of the same episode at offset
+    # goal_action_offset + w, w = 1 + Geometric(p) restricted to [goal_min_window, goal_max_window].
+    goal_sampling: str = "geometric"  # or "uniform" in the window (the paper's ablation)
+    goal_geometric_p: float = 0.1
+    goal_min_window: int = 21
+    goal_max_window: int = 50
+    goal_action_offset: int = 10
+    # Which goals train the policy: "both" (MDT), "language_only" (only labelled frames, the paper's
+    # ablation), "vision_only" (ignore language, the paper's "no language" ablation).
+    goal_modalities: str = "both"
+    # Weight of the language-goal pass against the image-goal pass; 1.0 mirrors the code's
+    # 50/50 language/image sub-batches on the labelled samples.
+    language_loss_weight: float = 1.0
+
     # Optimiser (mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer
     # in the paper, 0.05 in the code, 1e-6 for the rest; warm-up then cosine).
     optimizer_lr: float = 1e-4
@@ -258,6 +274,8 @@ class MDTConfig(PreTrainedConfig):
             "goal_projection": GOAL_PROJECTIONS,
             "sampler": SAMPLER_NAMES,
             "noise_schedule": SCHEDULE_NAMES,
+            "goal_modalities": GOAL_MODALITIES,
+            "goal_sampling": GOAL_SAMPLINGS,
         }
         for name, valid in choices.items():
             if getattr(self, name) not in valid:

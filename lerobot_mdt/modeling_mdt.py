@@ -36,6 +36,7 @@ from .edm import (
     sample_truncated_log_logistic,
 )
 from .ema import ema_decay, update_ema
+from .goals import PlayGoals
 from .encoders import (
     ClipImageTower,
     ClipTextTower,
@@ -66,6 +67,21 @@ def module_name(key: str) -> str:
 def goal_key(feature_key: str) -> str:
     """Where the goal version of a state feature travels ('observation.state' -> 'observation.goal.state')."""
     return GOAL_PREFIX + module_name(feature_key)
+
+
+def select_rows(batch: dict, mask: Tensor) -> dict:
+    """The batch restricted to the rows where mask is True (tensors and per-sample lists alike)."""
+    n = mask.shape[0]
+    rows = mask.nonzero(as_tuple=True)[0].tolist()
+    out = {}
+    for key, value in batch.items():
+        if isinstance(value, Tensor) and value.ndim > 0 and value.shape[0] == n:
+            out[key] = value[mask]
+        elif isinstance(value, list) and len(value) == n:
+            out[key] = [value[i] for i in rows]
+        else:
+            out[key] = value
+    return out
 
 
 def count_parameters(module: nn.Module, trainable: bool) -> int:
@@ -227,6 +243,7 @@ class MDTPolicy(PreTrainedPolicy):
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         self._register_goal_state_stats(dataset_stats)
+        self.play_goals = self._play_goals(dataset_meta) if dataset_meta is not None else None
         if config.compile_model:
             self.model.compile()
         self._text_cache: dict[str, Tensor] = {}
@@ -247,6 +264,33 @@ class MDTPolicy(PreTrainedPolicy):
         if config.vision_encoder == "clip":
             return ClipImageTower(config.clip_vision_model, config.clip_pretrained)
         return None
+
+    def _play_goals(self, dataset_meta) -> PlayGoals:
+        image_key = None
+        if self.config.goal_image_encoder != "state":
+            image_key = next((k for k in self.camera_keys if "static" in k), self.camera_keys[0])
+        c = self.config
+        return PlayGoals(
+            dataset_meta,
+            state_keys=self.goal_state_keys if c.goal_image_encoder == "state" else [],
+            image_key=image_key,
+            sampling=c.goal_sampling,
+            p=c.goal_geometric_p,
+            min_window=c.goal_min_window,
+            max_window=c.goal_max_window,
+            action_offset=c.goal_action_offset,
+        )
+
+    def _add_play_goals(self, batch: dict, has_language: Tensor) -> dict:
+        """Training batches carry no goals: sample each sample's goal frame from the dataset."""
+        if self.play_goals is None or "index" not in batch or self._has_image_goal(batch):
+            return batch
+        index = self.play_goals.goal_index(batch["index"], has_language)
+        goals = self.play_goals.goals(index, batch["index"].device)
+        batch = dict(batch)
+        for key, value in goals.items():
+            batch[GOAL_IMAGE if key in self.camera_keys else goal_key(key)] = value
+        return batch
 
     def _register_goal_state_stats(self, dataset_stats: dict | None) -> None:
         """Goal states are sampled raw from the dataset, so the policy standardises them itself."""
@@ -332,47 +376,57 @@ class MDTPolicy(PreTrainedPolicy):
         return sampler(denoise, x, sigmas)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """Score matching with each sample's goal; on labelled samples also with the language goal
-        (the two passes weighted 50/50 like the code's sub-batches) plus the alignment loss."""
+        """Score matching with each sample's goal: a future frame (goal image or state) for every
+        sample and, on labelled samples, also the language goal. A labelled sample's two passes are
+        weighted 1 : language_loss_weight (1.0 mirrors the code's 50/50 language/image sub-batches),
+        and an InfoNCE aligns its goal-aware token under the two goals."""
+        c = self.config
         actions = batch[ACTION]
         if not torch.isfinite(actions).all():
             raise ValueError("the batch's 'action' contains NaN or inf values")
-        pad = batch.get(f"{ACTION}_is_pad")
-        valid = torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device) if pad is None else ~pad
-        cameras, states = self._observation_inputs(batch, augment=True)
-        obs_tokens = self.model.observation_tokens(cameras, states)
         has_language = self._language_mask(batch, actions.shape[0], actions.device)
-        has_image_goal = self._has_image_goal(batch)
-        if not has_image_goal and not has_language.all():
+        if c.goal_modalities == "vision_only":
+            has_language = torch.zeros_like(has_language)
+        if c.goal_modalities == "language_only":
+            if not has_language.any():
+                return actions.new_zeros((), requires_grad=True), {"loss_score_matching": 0.0, "language_fraction": 0.0}
+            batch, actions = select_rows(batch, has_language), actions[has_language]
+            has_language = has_language[has_language]
+        batch = self._add_play_goals(batch, has_language)
+        use_image_goal = self._has_image_goal(batch) and c.goal_modalities != "language_only"
+        if not use_image_goal and not has_language.all():
             raise ValueError(
                 "every MDT training sample needs a goal: a non-empty 'task' or a goal image/state "
                 f"({GOAL_IMAGE!r} or {GOAL_STATE!r}/{GOAL_ENV_STATE!r}); "
                 f"{int((~has_language).sum())} samples have neither"
             )
-        per_sample = torch.zeros(actions.shape[0], device=actions.device)
+        pad = batch.get(f"{ACTION}_is_pad")
+        valid = torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device) if pad is None else ~pad
+        cameras, states = self._observation_inputs(batch, augment=True)
+        obs_tokens = self.model.observation_tokens(cameras, states)
+
+        per_sample = actions.new_zeros(actions.shape[0])
         weights = torch.zeros_like(per_sample)
-        info: dict[str, float] = {}
+        info = {"language_fraction": has_language.float().mean().item()}
         image_aware = language_aware = None
-        if has_image_goal:
-            image_loss, image_aware = self._score_matching(
-                self.model.image_goal_token(self._image_goal_input(batch, augment=True)), obs_tokens, actions, valid
-            )
-            per_sample, weights = per_sample + image_loss, weights + 1
+        if use_image_goal:
+            goal = self.model.image_goal_token(self._image_goal_input(batch, augment=True))
+            image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, valid)
+            per_sample, weights = per_sample + image_loss, weights + 1.0
             info["loss_image_goal"] = image_loss.mean().item()
-        if has_language.any():
-            idx = has_language.nonzero(as_tuple=True)[0]
-            language_goal = self.model.language_goal_token(self._text_embeddings(batch, idx))
-            language_loss, language_aware = self._score_matching(language_goal, obs_tokens[idx], actions[idx], valid[idx])
-            per_sample = per_sample.index_add(0, idx, language_loss)
-            weights = weights.index_add(0, idx, torch.ones_like(language_loss))
+        idx = has_language.nonzero(as_tuple=True)[0]
+        if len(idx):
+            goal = self.model.language_goal_token(self._text_embeddings(batch, idx))
+            language_loss, language_aware = self._score_matching(goal, obs_tokens[idx], actions[idx], valid[idx])
+            per_sample = per_sample.index_add(0, idx, c.language_loss_weight * language_loss)
+            weights = weights.index_add(0, idx, torch.full_like(language_loss, c.language_loss_weight))
             info["loss_language_goal"] = language_loss.mean().item()
         per_sample = per_sample / weights
-        loss = per_sample if reduction == "none" else per_sample.mean()
         info["loss_score_matching"] = per_sample.mean().item()
-        info["language_fraction"] = has_language.float().mean().item()
-        if self.config.use_goal_alignment and image_aware is not None and language_aware is not None and len(idx) > 1:
+        loss = per_sample if reduction == "none" else per_sample.mean()
+        if c.use_goal_alignment and image_aware is not None and language_aware is not None and len(idx) > 1:
             alignment = symmetric_info_nce(language_aware, image_aware[idx], self.model.logit_scale)
-            loss = loss + self.config.alignment_weight * alignment
+            loss = loss + c.alignment_weight * alignment
             info["loss_alignment"] = alignment.item()
         return loss, info
 

@@ -1,0 +1,68 @@
+"""The unchanged `lerobot-train` trains MDT on a play dataset, checkpoints, and resumes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gym_calvin.synthetic import write_synthetic_play_dataset
+
+LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
+TINY_POLICY = [
+    "--policy.type=mdt",
+    "--policy.preset=cpu_image",
+    "--policy.hidden_dim=32",
+    "--policy.n_heads=4",
+    "--policy.n_encoder_layers=1",
+    "--policy.n_decoder_layers=1",
+    "--policy.static_image_size=64",
+    "--policy.gripper_image_size=32",
+    "--policy.device=cpu",
+]
+
+
+def run(args: list[str], cwd: Path) -> str:
+    out = subprocess.run([LEROBOT_TRAIN, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-4000:]
+    return out.stdout + out.stderr
+
+
+@pytest.mark.slow
+def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
+    dataset = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30)
+    output = tmp_path / "train"
+    log = run(
+        [
+            *TINY_POLICY,
+            "--dataset.repo_id=local/synthetic_play",
+            f"--dataset.root={dataset}",
+            "--steps=4",
+            "--batch_size=4",
+            "--save_freq=2",
+            "--log_freq=1",
+            "--num_workers=0",
+            f"--output_dir={output}",
+            "--wandb.enable=false",
+        ],
+        cwd=tmp_path,
+    )
+    for term in ("loss_image_goal", "loss_language_goal", "loss_alignment", "language_fraction"):
+        assert term in log
+    checkpoint = output / "checkpoints" / "000004" / "pretrained_model"
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["type"] == "mdt" and config["preset"] == "cpu_image" and config["hidden_dim"] == 32
+    for name in ("model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "train_config.json"):
+        assert (checkpoint / name).exists(), name
+    assert (dataset / ".mdt_goal_cache").is_dir()  # goal frames cached next to the dataset, not in the checkpoint
+
+    log = run(
+        [f"--config_path={output / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}",
+         "--resume=true", "--steps=6"],
+        cwd=tmp_path,
+    )
+    assert "Resuming" in log or "resum" in log.lower()
+    assert (output / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").exists()
