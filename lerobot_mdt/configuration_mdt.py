@@ -176,7 +176,7 @@ class MDTConfig(PreTrainedConfig):
     static_shift_pad: int = 10  # mdt.md: random-shift augmentation padding, static camera
     gripper_shift_pad: int = 4  # mdt.md: gripper camera
     resnet_group_size: int = 16  # mdt.md: GroupNorm with C/16 groups
-    voltron_path: str | None = None  # local v-cond checkpoint (or a hub repo id)
+    voltron_path: str | None = None  # local Voltron v-cond checkpoint as a timm ViT-S/16 state dict
     voltron_dim: int = 384  # mdt.md: Voltron v-cond ViT-S width
     voltron_n_latents: int = 3  # mdt.md: tokens per camera after resampling
     clip_vision_model: str = "ViT-B-16"  # CLIP image encoder for vision_encoder="clip"
