@@ -32,6 +32,20 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet -e '.[test]'
 
+# PyPI has no cp312 wheel of pybullet, and the wheel pip builds in an isolated environment lacks
+# NumPy support, which makes every camera image a slow Python list. Build it once against the
+# venv's NumPy and keep the wheel, so later set-ups (and CI) only reinstall it.
+if ! .venv/bin/python -c 'import sys, pybullet; sys.exit(not pybullet.isNumpyEnabled())' 2>/dev/null; then
+  version=$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("pybullet"))')
+  wheels="${XDG_CACHE_HOME:-$HOME/.cache}/lerobot-mdt/pybullet-numpy-$version"
+  if ! ls "$wheels"/pybullet-*.whl >/dev/null 2>&1; then
+    echo "building pybullet $version with NumPy support (once, several minutes)"
+    .venv/bin/python -m pip wheel --quiet --no-deps --no-build-isolation --no-binary pybullet \
+      --no-cache-dir -w "$wheels" "pybullet==$version"
+  fi
+  .venv/bin/python -m pip install --quiet --force-reinstall --no-deps "$wheels"/pybullet-*.whl
+fi
+
 if ! ldconfig -p 2>/dev/null | grep -q 'libavcodec\.so'; then
   echo "installing FFmpeg's shared libraries (torchcodec decodes videos with them)"
   sudo_cmd=""

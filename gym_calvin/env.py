@@ -1,0 +1,308 @@
+"""`CalvinEnv`: the CALVIN tabletop as a Gymnasium env, for one task or CALVIN's 5-task chains.
+
+Observation (a dict, the keys LeRobot maps to `observation.*`):
+- "pixels": {"static": 200x200x3 uint8, "gripper": 84x84x3 uint8} (see `obs_type`),
+- "agent_pos": CALVIN's robot_obs (15) float32,
+- "environment_state": CALVIN's scene_obs (24) float32 with the blocks always as red, blue, pink
+  (`gym_calvin.scene.to_rgb_order`); `scene_obs()` gives the scene's own CALVIN order.
+
+Action (7): relative (default) `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by
+0.02 m / 0.05 rad and added to an internal target pose that starts at the measured tool pose;
+or absolute `[x, y, z, roll, pitch, yaw, gripper]`. Values outside the action space are clipped
+to it; the gripper opens for a positive value and closes otherwise.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import gymnasium as gym
+import numpy as np
+import pybullet
+from gymnasium import spaces
+
+from gym_calvin import sequences
+from gym_calvin.assets import SCENES
+from gym_calvin.language import EVAL_SENTENCES
+from gym_calvin.robot import PandaRobot
+from gym_calvin.scene import CONTROL_HZ, SCENE_OBS_DIM, SUBSTEPS, PhysicsClient, TabletopScene, to_rgb_order
+from gym_calvin.state import SceneState
+from gym_calvin.tasks import TASK_NAMES, is_task_done
+
+LONG_HORIZON = "long_horizon"
+SUBTASK_MAX_STEPS = 360  # calvin_agent/evaluation/evaluate_policy.py EP_LEN
+CHAIN_LENGTH = sequences.CHAIN_LENGTH
+ROBOT_OBS_DIM = 15
+ACTION_DIM = 7
+OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
+ACTION_MODES = ("relative", "absolute")
+RENDERERS = ("tiny", "egl")
+
+# calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
+STATIC_CAMERA = {
+    "size": 200,
+    "fov": 10.0,
+    "near": 0.01,
+    "far": 10.0,
+    "eye": (2.871459, -2.166602, 2.555160),
+    "target": (-0.026242, -0.030233, 0.392000),
+    "up": (0.404140, 0.226298, 0.886262),
+}
+GRIPPER_CAMERA = {"size": 84, "fov": 75.0, "near": 0.01, "far": 2.0}
+
+# Bounds of absolute actions (our design): a box around the reachable part of the desk.
+ABSOLUTE_LOW = np.array([-0.6, -0.7, 0.25, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
+ABSOLUTE_HIGH = np.array([0.6, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.float32)
+# Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
+GRASPED_BLOCK_OPENING = sequences.BLOCK_HEIGHT
+
+
+def _check_choice(name: str, value: str, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"Unknown {name} {value!r}; valid values: {', '.join(choices)}")
+
+
+class CalvinEnv(gym.Env):
+    """CALVIN's tabletop with a Panda, in scene A, B, C or D.
+
+    task: "long_horizon" (one episode is one of CALVIN's 1000 evaluation chains, reward +1 per
+    completed subtask, terminated after 5 successes or when a subtask runs out of its 360 steps;
+    `info["is_success"]` when all 5 succeed) or one of the 34 task names (a random start state in
+    which the task applies, reward 1 and termination when done, at most 360 steps).
+    reset options: "chain_index" (long_horizon), "scene_obs" (24, CALVIN's block order) and
+    "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+
+    def __init__(
+        self,
+        scene: str = "D",
+        task: str = LONG_HORIZON,
+        obs_type: str = "pixels_agent_pos",
+        action_mode: str = "relative",
+        renderer: str = "tiny",
+        render_mode: str | None = "rgb_array",
+    ):
+        _check_choice("scene", scene, SCENES)
+        _check_choice("task", task, (LONG_HORIZON, *TASK_NAMES))
+        _check_choice("obs_type", obs_type, OBS_TYPES)
+        _check_choice("action_mode", action_mode, ACTION_MODES)
+        _check_choice("renderer", renderer, RENDERERS)
+        if render_mode is not None:
+            _check_choice("render_mode", render_mode, self.metadata["render_modes"])
+        self.scene = scene
+        self.task = task
+        self.obs_type = obs_type
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+
+        self._p = PhysicsClient()
+        self._renderer = self._start_renderer(renderer)
+        self._robot = PandaRobot(self._p)
+        self._scene = TabletopScene(self._p, scene, self._robot.uid)
+        self._static_view = self._p.computeViewMatrix(
+            STATIC_CAMERA["eye"], STATIC_CAMERA["target"], STATIC_CAMERA["up"]
+        )
+        self._static_projection = self._p.computeProjectionMatrixFOV(
+            STATIC_CAMERA["fov"], 1.0, STATIC_CAMERA["near"], STATIC_CAMERA["far"]
+        )
+        self._gripper_projection = self._p.computeProjectionMatrixFOV(
+            GRIPPER_CAMERA["fov"], 1.0, GRIPPER_CAMERA["near"], GRIPPER_CAMERA["far"]
+        )
+
+        if action_mode == "relative":
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
+        else:
+            self.action_space = spaces.Box(ABSOLUTE_LOW, ABSOLUTE_HIGH, dtype=np.float32)
+        observation = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, shape=(ROBOT_OBS_DIM,), dtype=np.float32),
+            "environment_state": spaces.Box(-np.inf, np.inf, shape=(SCENE_OBS_DIM,), dtype=np.float32),
+        }
+        cameras = {"pixels_agent_pos": ("static", "gripper"), "pixels_static": ("static",), "state": ()}[obs_type]
+        self._cameras = cameras
+        if cameras:
+            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"]}
+            observation["pixels"] = spaces.Dict(
+                {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in cameras}
+            )
+        self.observation_space = spaces.Dict(observation)
+
+        self._chain_index = -1
+        self._subtasks: tuple[str, ...] = (task,) if task != LONG_HORIZON else ()
+        self._completed = 0
+        self._subtask_steps = 0
+        self._subtask_start: SceneState | None = None
+
+    # --- rendering ----------------------------------------------------------------------------
+
+    def _start_renderer(self, renderer: str) -> int:
+        if renderer == "tiny":
+            return pybullet.ER_TINY_RENDERER
+        egl = importlib.util.find_spec("eglRenderer")
+        plugin = -1 if egl is None else self._p.loadPlugin(egl.origin, "_eglRendererPlugin")
+        if plugin < 0:
+            raise RuntimeError(
+                "renderer='egl' needs PyBullet's eglRenderer plugin and a working EGL driver, "
+                "which could not be loaded here; use renderer='tiny' (CPU) instead"
+            )
+        return pybullet.ER_BULLET_HARDWARE_OPENGL
+
+    def _camera_image(self, size: int, view, projection) -> np.ndarray:
+        _, _, rgba, _, _ = self._p.getCameraImage(
+            size, size, view, projection, renderer=self._renderer, flags=pybullet.ER_NO_SEGMENTATION_MASK
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3].copy()
+
+    def render_static(self) -> np.ndarray:
+        return self._camera_image(STATIC_CAMERA["size"], self._static_view, self._static_projection)
+
+    def render_gripper(self) -> np.ndarray:
+        return self._camera_image(GRIPPER_CAMERA["size"], self._robot.gripper_camera_view(), self._gripper_projection)
+
+    def render(self) -> np.ndarray:
+        """The static camera's 200x200 RGB image."""
+        return self.render_static()
+
+    # --- state --------------------------------------------------------------------------------
+
+    @property
+    def physics(self) -> PhysicsClient:
+        """The PyBullet client (for tools and tests that need to poke the simulation)."""
+        return self._p
+
+    @property
+    def robot(self) -> PandaRobot:
+        return self._robot
+
+    @property
+    def tabletop(self) -> TabletopScene:
+        return self._scene
+
+    def scene_obs(self) -> np.ndarray:
+        """CALVIN's scene_obs (24) with the blocks in this scene's CALVIN order."""
+        return self._scene.scene_obs()
+
+    def robot_obs(self) -> np.ndarray:
+        return self._robot.robot_obs()
+
+    def scene_state(self) -> SceneState:
+        return self._scene.scene_state()
+
+    @property
+    def subtasks(self) -> tuple[str, ...]:
+        return self._subtasks
+
+    @property
+    def current_subtask(self) -> str:
+        return self._subtasks[min(self._completed, len(self._subtasks) - 1)]
+
+    @property
+    def task_description(self) -> str:
+        """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy)."""
+        if not self._subtasks:
+            raise RuntimeError("Call reset() before reading task_description")
+        return EVAL_SENTENCES[self.current_subtask]
+
+    def _observation(self) -> dict:
+        obs = {
+            "agent_pos": self._robot.robot_obs().astype(np.float32),
+            "environment_state": to_rgb_order(self._scene.scene_obs(), self.scene).astype(np.float32),
+        }
+        if self._cameras:
+            images = {"static": self.render_static}
+            if "gripper" in self._cameras:
+                images["gripper"] = self.render_gripper
+            obs["pixels"] = {name: render() for name, render in images.items()}
+        return obs
+
+    def _info(self) -> dict:
+        return {
+            "is_success": self._completed == len(self._subtasks),
+            "completed": self._completed,
+            "subtask": self.current_subtask,
+            "chain_index": self._chain_index,
+            "tasks": self._subtasks,
+        }
+
+    # --- episode ------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        symbolic = None
+        if self.task == LONG_HORIZON:
+            chains = sequences.get_sequences()
+            index = options.get("chain_index")
+            if index is None:
+                index = int(self.np_random.integers(len(chains)))
+            elif not 0 <= int(index) < len(chains):
+                raise ValueError(f"chain_index must be in [0, {len(chains)}), got {index}")
+            self._chain_index = int(index)
+            symbolic, self._subtasks = chains[self._chain_index]
+        elif "scene_obs" not in options:
+            symbolic = sequences.sample_task_initial_state(self.task, self.np_random)
+
+        scene_obs = options.get("scene_obs")
+        if scene_obs is None:
+            scene_obs = sequences.initial_scene_obs(symbolic, self.scene, self.np_random)
+        # Contacts cached from the last episode would warm-start the solver and break determinism.
+        self._scene.park_blocks()
+        self._robot.reset()
+        self._p.performCollisionDetection()
+        self._scene.set_scene_obs(scene_obs)
+        self._reset_robot(options.get("robot_obs"), None if symbolic is None or "scene_obs" in options else symbolic)
+        self._p.performCollisionDetection()
+
+        self._completed = 0
+        self._subtask_steps = 0
+        self._subtask_start = self._scene.scene_state()
+        return self._observation(), self._info()
+
+    def _reset_robot(self, robot_obs, symbolic: dict | None):
+        if robot_obs is not None:
+            robot_obs = np.asarray(robot_obs, dtype=np.float64)
+            if robot_obs.shape != (ROBOT_OBS_DIM,) or not np.all(np.isfinite(robot_obs)):
+                raise ValueError(f"robot_obs must be {ROBOT_OBS_DIM} finite values, got {robot_obs!r}")
+            self._robot.reset(robot_obs[7:14], gripper_opening=robot_obs[6], gripper_action=robot_obs[14])
+        elif symbolic is not None and sequences.grasped_block(symbolic) is not None:
+            # initial_scene_obs put the grasped block at the neutral tool pose: close on it.
+            self._robot.reset(gripper_opening=GRASPED_BLOCK_OPENING, gripper_action=-1)
+        else:
+            self._robot.reset()
+
+    def step(self, action):
+        if not self._subtasks:
+            raise RuntimeError("Call reset() before step()")
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action}")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        if self.action_mode == "relative":
+            self._robot.apply_relative(action)
+        else:
+            self._robot.apply_absolute(action)
+        for _ in range(SUBSTEPS):
+            self._p.stepSimulation()
+        self._scene.update_lights()
+
+        reward = 0.0
+        terminated = False
+        now = self._scene.scene_state()
+        if is_task_done(self.current_subtask, self._subtask_start, now):
+            reward = 1.0
+            self._completed += 1
+            self._subtask_steps = 0
+            self._subtask_start = now
+            terminated = self._completed == len(self._subtasks)
+        else:
+            self._subtask_steps += 1
+            terminated = self._subtask_steps >= SUBTASK_MAX_STEPS
+        return self._observation(), reward, terminated, False, self._info()
+
+    def close(self):
+        if self._p is not None:
+            self._p.close()
+            self._p = None

@@ -1,0 +1,548 @@
+"""A scripted play agent: performs each of CALVIN's 34 tasks from the env's true state.
+
+The agent reads block poses, joint values and the desk's geometry (`gym_calvin.assets`) from the
+env and plans each task as a few tool-pose waypoints (approach, contact, manipulate, retreat).
+Every waypoint, speed, pause and grasp choice is drawn at random, and a slowly drifting offset is
+added in free space, so that one task yields many different trajectories, as human play does.
+
+It drives `CalvinEnv` in relative mode: at each step the planned absolute tool pose `a` becomes
+CALVIN's relative action (`rel_action`), which is what the env executes and what play data
+records, next to `a` itself as the absolute action.
+
+    python -m gym_calvin.play_agent --trials 20   # per-task success rates under the oracles
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+from tqdm import tqdm
+
+from gym_calvin import assets, sequences
+from gym_calvin.env import CalvinEnv
+from gym_calvin.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
+from gym_calvin.state import BLOCK_COLORS, DESK, DRAWER, SLIDE_DOOR, SWITCH
+from gym_calvin.tasks import TASK_NAMES, is_task_done
+
+OPEN, CLOSE = 1.0, -1.0
+
+# Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
+FINGERTIP_BELOW_TCP = 0.018  # the finger pads end this far beyond the tool-centre point (robot.py)
+HAND_HALF_WIDTH = 0.115  # half the Panda hand's extent along the finger axis
+SPEED_RANGE = (0.006, 0.012)  # mean tool speed of a segment, m/step (the peak is 1.5x, below 0.02)
+CONTACT_SPEED_RANGE = (0.004, 0.008)  # while pushing, pulling or sliding something
+TURN_SPEED_RANGE = (0.03, 0.06)  # rad/step
+PAUSE_RANGE = (0, 6)  # steps, between phases
+GRIPPER_STEPS = (8, 13)  # steps to wait for the fingers to close or open
+DRIFT_DECAY = 0.9  # free-space offset: AR(1) decay per step
+DRIFT_SIGMA = 0.0006  # and innovation, m
+APPROACH_HEIGHT = (0.05, 0.10)  # above an object before descending to it
+SETTLE_TOLERANCE = 0.006  # a waypoint counts as reached within this distance
+SETTLE_MAX_STEPS = 15
+GRASP_TCP_ABOVE_CENTER = (0.0, 0.006)  # grasp point above the block centre
+LIFT_HEIGHT = {"table": (0.08, 0.14), "slider": (0.045, 0.06), "drawer": (0.13, 0.17)}
+CABINET_TILT = (0.95, 1.15)  # rad the tool leans into the sliding cabinet
+CABINET_BACK_OFF = 0.09  # tool y in front of a cabinet slot before reaching in
+PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
+PUSH_DISTANCE = (0.13, 0.16)
+ROTATE_ANGLE = (np.radians(80), np.radians(115))
+DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
+MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
+
+# CALVIN task thresholds the plans aim past (tasks.py).
+SLIDER_TARGET_MOVE = (0.19, 0.26)
+DRAWER_TARGET_MOVE = (0.15, 0.2)
+SWITCH_TARGET_MOVE = (0.07, 0.085)
+
+
+def rel_action(absolute: np.ndarray, robot_obs: np.ndarray) -> np.ndarray:
+    """CALVIN's rel_actions from an absolute action and the measured robot_obs (calvin_env
+    utils): position clip(a - tcp, +-0.02) / 0.02, orientation clip(wrap(a - euler), +-0.05) / 0.05,
+    gripper +-1."""
+    absolute = np.asarray(absolute, dtype=np.float64)
+    position = np.clip(absolute[:3] - robot_obs[:3], -REL_POSITION_STEP, REL_POSITION_STEP) / REL_POSITION_STEP
+    turn = wrap_to_pi(absolute[3:6] - robot_obs[3:6])
+    orientation = np.clip(turn, -REL_ORIENTATION_STEP, REL_ORIENTATION_STEP) / REL_ORIENTATION_STEP
+    return np.r_[position, orientation, 1.0 if absolute[6] > 0 else -1.0]
+
+
+def tool_rotation(yaw: float, tilt: float = 0.0) -> Rotation:
+    """Tool pointing down with the fingers closing along (sin yaw, -cos yaw, 0), then leaned by
+    `tilt` about world x so that it points forward (+y) and down."""
+    return Rotation.from_euler("x", tilt) * Rotation.from_euler("z", yaw) * Rotation.from_euler("x", np.pi)
+
+
+def forward_rotation(finger_axis: np.ndarray) -> Rotation:
+    """Tool pointing horizontally at world +y, fingers closing along `finger_axis` (unit, _|_ y)."""
+    z = np.array([0.0, 1.0, 0.0])
+    y = np.asarray(finger_axis, dtype=float)
+    return Rotation.from_matrix(np.stack([np.cross(y, z), y, z], axis=1))
+
+
+def tool_yaw(rotation: Rotation) -> float:
+    """The yaw of `tool_rotation` that has the same finger axis as `rotation`."""
+    finger = rotation.as_matrix()[:, 1]
+    return float(np.arctan2(finger[0], -finger[1]))
+
+
+def grasp_yaws(block_yaw: float, cube: bool) -> np.ndarray:
+    """Tool yaws that close the fingers across a block's 4 cm side (any side for a cube)."""
+    step = np.pi / 2 if cube else np.pi
+    return wrap_to_pi(block_yaw + step * np.arange(int(round(2 * np.pi / step))))
+
+
+def nearest_yaw(candidates: np.ndarray, preferred: float) -> float:
+    return float(candidates[np.argmin(np.abs(wrap_to_pi(candidates - preferred)))])
+
+
+@dataclass
+class Waypoint:
+    pos: np.ndarray
+    rotation: Rotation
+    gripper: float
+
+
+class PlayAgent:
+    """Plans and yields absolute actions (7: tool xyz, Euler xyz, gripper) for one task at a time."""
+
+    def __init__(self, env: CalvinEnv, rng: np.random.Generator):
+        if env.action_mode != "relative":
+            raise ValueError("PlayAgent drives the env with CALVIN's relative actions: use action_mode='relative'")
+        self.env = env
+        self.rng = rng
+        self.layout = env.tabletop.layout
+        _, parts = assets.desk_parts(self.layout)
+        self._parts = {part.name: part for part in parts}
+        self._cmd: Waypoint | None = None
+        self._drift = np.zeros(3)
+
+    # --- reading the scene --------------------------------------------------------------------
+
+    def _block(self, color: str):
+        return self.env.scene_state().blocks[color]
+
+    def _block_size(self, color: str) -> tuple[float, float, float]:
+        return assets.BLOCK_SIZES[self.layout.block_sizes[color]]
+
+    def _is_cube(self, color: str) -> bool:
+        size = self._block_size(color)
+        return size[0] == size[1]
+
+    def _half_extent(self, color: str, yaw: float) -> np.ndarray:
+        """Half extent in world x and y of a flat block with this yaw."""
+        lx, ly, _ = self._block_size(color)
+        c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+        return 0.5 * np.array([lx * c + ly * s, lx * s + ly * c])
+
+    def _part_box(self, part: str, pick: Callable[[assets.Box], float]) -> tuple[np.ndarray, np.ndarray]:
+        """Centre and size of the box of a moving desk part that minimises `pick`, moved by the
+        part's current joint value."""
+        spec = self._parts[part]
+        box = min(spec.boxes, key=pick)
+        state = self.env.scene_state()
+        joint = {SLIDE_DOOR: state.slider, DRAWER: state.drawer, SWITCH: state.switch}[part]
+        return np.asarray(box.center) + joint * np.asarray(spec.axis), np.asarray(box.size)
+
+    def _held_color(self) -> str | None:
+        state = self.env.scene_state()
+        held = [c for c in BLOCK_COLORS if sequences.block_place(state, c, self.env.scene) == "grasped"]
+        return held[0] if held else None
+
+    # --- motion primitives --------------------------------------------------------------------
+
+    def _measured(self) -> Waypoint:
+        obs = self.env.robot_obs()
+        return Waypoint(obs[:3].copy(), Rotation.from_euler("xyz", obs[3:6]), OPEN if obs[14] > 0 else CLOSE)
+
+    def _action(self, waypoint: Waypoint, drift: bool) -> np.ndarray:
+        if drift:
+            self._drift = DRIFT_DECAY * self._drift + self.rng.normal(0.0, DRIFT_SIGMA, 3)
+        else:
+            self._drift = DRIFT_DECAY * self._drift
+        self._cmd = waypoint
+        return np.r_[waypoint.pos + self._drift, waypoint.rotation.as_euler("xyz"), waypoint.gripper]
+
+    def _move(self, pos, rotation: Rotation | None = None, gripper: float | None = None,
+              speed_range=SPEED_RANGE, drift: bool = True, settle: bool = True) -> Iterator[np.ndarray]:
+        """Ease from the last commanded pose to `pos`/`rotation` at a random speed."""
+        start = self._cmd
+        rotation = start.rotation if rotation is None else rotation
+        gripper = start.gripper if gripper is None else gripper
+        pos = np.asarray(pos, dtype=float)
+        distance = np.linalg.norm(pos - start.pos)
+        angle = (rotation * start.rotation.inv()).magnitude()
+        steps = max(
+            1,
+            int(np.ceil(distance / self.rng.uniform(*speed_range))),
+            int(np.ceil(angle / self.rng.uniform(*TURN_SPEED_RANGE))),
+        )
+        slerp = Slerp([0.0, 1.0], Rotation.concatenate([start.rotation, rotation]))
+        for i in range(1, steps + 1):
+            s = i / steps
+            s = s * s * (3 - 2 * s)  # smoothstep: start and stop gently
+            yield self._action(Waypoint(start.pos + s * (pos - start.pos), slerp(s), gripper), drift)
+        if settle:
+            for _ in range(SETTLE_MAX_STEPS):
+                if np.linalg.norm(self.env.robot_obs()[:3] - (pos + self._drift)) < SETTLE_TOLERANCE:
+                    break
+                yield self._action(self._cmd, drift=False)
+
+    def _pause(self, low: int = PAUSE_RANGE[0], high: int = PAUSE_RANGE[1]) -> Iterator[np.ndarray]:
+        for _ in range(int(self.rng.integers(low, high + 1))):
+            yield self._action(self._cmd, drift=False)
+
+    def _grip(self, gripper: float) -> Iterator[np.ndarray]:
+        self._cmd = Waypoint(self._cmd.pos, self._cmd.rotation, gripper)
+        yield from self._pause(*GRIPPER_STEPS)
+
+    def _retreat_up(self, height=(0.06, 0.12)) -> Iterator[np.ndarray]:
+        up = self._cmd.pos + (0.0, 0.0, self.rng.uniform(*height))
+        yield from self._move(up, settle=False)
+
+    # --- the task plans -----------------------------------------------------------------------
+
+    def motion(self, task: str) -> Iterator[np.ndarray]:
+        """Absolute actions that perform `task` from the env's current state, then back off."""
+        if task not in TASK_NAMES:
+            raise ValueError(f"unknown CALVIN task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+        self._cmd = self._measured()
+        self._drift = np.zeros(3)
+        words = task.split("_")
+        if words[0] == "rotate":
+            plan = self._rotate(words[1], words[3])
+        elif words[0] == "push" and words[1] != "into":
+            plan = self._push_block(words[1], words[3])
+        elif words[0] == "lift":
+            plan = self._lift(words[1], words[3])
+        elif task in ("move_slider_left", "move_slider_right"):
+            plan = self._move_slider(words[2])
+        elif task in ("open_drawer", "close_drawer"):
+            plan = self._open_drawer() if words[0] == "open" else self._close_drawer()
+        elif task == "place_in_slider":
+            plan = self._place_in_slider()
+        elif task == "place_in_drawer":
+            plan = self._place_in_drawer()
+        elif task == "stack_block":
+            plan = self._stack()
+        elif task == "unstack_block":
+            plan = self._unstack()
+        elif words[2] == "lightbulb":
+            plan = self._switch(on=words[1] == "on")
+        elif words[2] == "led":
+            plan = self._press_button()
+        else:
+            plan = self._push_into_drawer()
+        yield from self._pause()
+        yield from plan
+        yield from self._pause()
+
+    def _grasp_rotation(self, color: str, preferred: float = PREFERRED_YAW, tilt: float = 0.0) -> Rotation:
+        yaw = float(self._block(color).euler[2])
+        candidates = grasp_yaws(yaw, self._is_cube(color))
+        return tool_rotation(nearest_yaw(candidates, preferred + self.rng.normal(0.0, 0.15)), tilt)
+
+    def _grasp_from_above(self, color: str, preferred: float = PREFERRED_YAW) -> Iterator[np.ndarray]:
+        block = self._block(color)
+        rotation = self._grasp_rotation(color, preferred)
+        grasp = block.pos + (*self.rng.normal(0.0, 0.002, 2), self.rng.uniform(*GRASP_TCP_ABOVE_CENTER))
+        grasp[2] = max(grasp[2], block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + 0.008)
+        above = grasp + (*self.rng.normal(0.0, 0.01, 2), self.rng.uniform(*APPROACH_HEIGHT))
+        yield from self._move(above, rotation, OPEN)
+        yield from self._pause()
+        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(CLOSE)
+
+    def _lift(self, color: str, surface: str) -> Iterator[np.ndarray]:
+        if surface == "slider":
+            yield from self._grasp_in_cabinet(color)
+            up = self._cmd.pos + (0.0, 0.0, self.rng.uniform(*LIFT_HEIGHT[surface]))
+            yield from self._move(up, drift=False, speed_range=CONTACT_SPEED_RANGE)
+            yield from self._pause()
+            out = self._cmd.pos + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.05), 0.0)
+            yield from self._move(out, settle=False)
+            return
+        yield from self._grasp_from_above(color)
+        up = self._cmd.pos + (*self.rng.normal(0.0, 0.01, 2), self.rng.uniform(*LIFT_HEIGHT[surface]))
+        yield from self._move(up, speed_range=CONTACT_SPEED_RANGE)
+
+    def _cabinet_opening(self) -> tuple[float, float]:
+        """The x-span of the cabinet that the sliding door leaves open."""
+        shelf_lo, shelf_hi = self.layout.shelf_x
+        door_lo, door_hi = np.asarray(self.layout.door_x) - self.env.scene_state().slider
+        if door_lo - shelf_lo > shelf_hi - door_hi:
+            return shelf_lo, door_lo
+        return door_hi, shelf_hi
+
+    def _cabinet_x(self, x: float) -> float:
+        """The nearest tool x at which the hand fits the open part of the cabinet."""
+        lo, hi = self._cabinet_opening()
+        return float(np.clip(x, lo + HAND_HALF_WIDTH, max(lo + HAND_HALF_WIDTH, hi - HAND_HALF_WIDTH)))
+
+    def _grasp_in_cabinet(self, color: str) -> Iterator[np.ndarray]:
+        """Lean in from the front and close on a block on the shelf; closing centres the block."""
+        block = self._block(color)
+        tilt = self.rng.uniform(*CABINET_TILT)
+        rotation = self._grasp_rotation(color, tilt=tilt)
+        x = self._cabinet_x(block.pos[0] + self.rng.normal(0.0, 0.003))
+        x = float(np.clip(x, block.pos[0] - 0.016, block.pos[0] + 0.016))
+        grasp = np.array([x, block.pos[1] + self.rng.normal(0.0, 0.004), block.pos[2] + self.rng.uniform(0.0, 0.006)])
+        front = grasp + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.01, 0.04))
+        yield from self._move(front, rotation, OPEN)
+        yield from self._pause()
+        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(CLOSE)
+
+    def _rotate(self, color: str, direction: str) -> Iterator[np.ndarray]:
+        sign = 1.0 if direction == "left" else -1.0
+        angle = sign * self.rng.uniform(*ROTATE_ANGLE)
+        # Grasp on the side that leaves the wrist room to turn.
+        yield from self._grasp_from_above(color, preferred=PREFERRED_YAW - angle / 2)
+        grasp = self._cmd.pos.copy()
+        yield from self._move(grasp + (0.0, 0.0, self.rng.uniform(0.01, 0.025)), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        turned = Rotation.from_euler("z", angle) * self._cmd.rotation
+        yield from self._move(self._cmd.pos, turned, drift=False)
+        yield from self._move(grasp + (0.0, 0.0, 0.002), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._retreat_up()
+
+    def _push_x(self, color: str, dx: float) -> Iterator[np.ndarray]:
+        """Push a table block along world x by `dx` with the closed fingers."""
+        block = self._block(color)
+        half = self._half_extent(color, float(block.euler[2]))
+        side = -np.sign(dx)
+        z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
+        start = np.array([block.pos[0] + side * (half[0] + 0.03), block.pos[1] + self.rng.normal(0.0, 0.006), z])
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
+        yield from self._move(start + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
+        yield from self._move(start, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._pause()
+        yield from self._move(start + (dx, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
+
+    def _push_block(self, color: str, direction: str) -> Iterator[np.ndarray]:
+        block = self._block(color)
+        half = self._half_extent(color, float(block.euler[2]))
+        sign = 1.0 if direction == "right" else -1.0
+        room = assets.DESK_HALF_X - DESK_MARGIN - half[0] - sign * block.pos[0]
+        distance = min(self.rng.uniform(*PUSH_DISTANCE), max(room, 0.0))
+        yield from self._push_x(color, sign * (distance + half[0] + 0.03 - 0.012))
+        yield from self._move(self._cmd.pos - (sign * 0.02, 0.0, 0.0), drift=False, settle=False)
+        yield from self._retreat_up()
+
+    def _move_slider(self, direction: str) -> Iterator[np.ndarray]:
+        """Grasp the door handle from the front and slide it."""
+        handle, size = self._part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
+        slider = self.env.scene_state().slider
+        upper = self.layout.slide_upper
+        if direction == "left":
+            target = min(upper - 0.005, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
+        else:
+            target = max(0.005, slider - self.rng.uniform(*SLIDER_TARGET_MOVE))
+        rotation = forward_rotation((1.0, 0.0, 0.0)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.08))
+        front_y = handle[1] - size[1] / 2
+        grasp = np.array([handle[0], front_y + self.rng.uniform(0.004, 0.01), handle[2] + self.rng.uniform(-0.03, 0.02)])
+        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
+        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(CLOSE)
+        # The door moves toward -x as the joint grows (assets: axis (-1, 0, 0)).
+        yield from self._move(grasp - (target - slider, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.06, 0.1), 0.0), settle=False)
+
+    def _open_drawer(self) -> Iterator[np.ndarray]:
+        """Grasp the handle from the front, fingers closing vertically, and pull."""
+        handle, size = self._part_box(DRAWER, pick=lambda box: box.center[1])
+        drawer = self.env.scene_state().drawer
+        target = min(assets.DRAWER_UPPER - 0.005, drawer + self.rng.uniform(*DRAWER_TARGET_MOVE))
+        up = self.rng.choice([-1.0, 1.0])
+        rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.05))
+        front_y = handle[1] - size[1] / 2
+        grasp = np.array([handle[0] + self.rng.uniform(-0.03, 0.03), front_y - self.rng.uniform(0.0, 0.006), handle[2]])
+        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
+        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(CLOSE)
+        # The drawer opens toward -y (assets: axis (0, -1, 0)).
+        yield from self._move(grasp - (0.0, target - drawer, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.04, 0.07), -0.02), settle=False)
+
+    def _close_drawer(self) -> Iterator[np.ndarray]:
+        """Push the drawer's front panel, above the handle, with the closed fingers."""
+        panel, size = self._part_box(DRAWER, pick=lambda box: abs(box.center[1] + assets.DESK_HALF_Y + 0.01))
+        x = panel[0] + self.rng.uniform(-0.1, 0.1)
+        top = panel[2] + size[2] / 2
+        z = top + FINGERTIP_BELOW_TCP - self.rng.uniform(0.012, 0.02)
+        front = panel[1] - size[1] / 2 - 0.03
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
+        yield from self._move((x, front - 0.02, z + self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
+        yield from self._move((x, front, z), drift=False)
+        closed_front = -assets.DESK_HALF_Y - size[1] - 0.008
+        yield from self._move((x, closed_front + self.rng.uniform(0.0, 0.004), z), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.03, 0.06), 0.0), settle=False)
+        yield from self._retreat_up()
+
+    def _press_button(self) -> Iterator[np.ndarray]:
+        x, y = self.layout.button_xy
+        point = np.array([x, y, assets.BUTTON_TOP_Z + FINGERTIP_BELOW_TCP]) + (*self.rng.normal(0.0, 0.006, 2), 0.0)
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.3))
+        yield from self._move(point + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
+        yield from self._move(point + (0.0, 0.0, 0.005), drift=False)
+        pressed = point - (0.0, 0.0, assets.BUTTON_UPPER * self.rng.uniform(0.8, 1.0))
+        yield from self._move(pressed, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._pause(2, 5)
+        yield from self._retreat_up()
+
+    def _switch(self, on: bool) -> Iterator[np.ndarray]:
+        """Grasp the switch from the front and slide it along its rail."""
+        switch, _ = self._part_box(SWITCH, pick=lambda box: 0.0)
+        q = self.env.scene_state().switch
+        move = self.rng.uniform(*SWITCH_TARGET_MOVE)
+        target = min(assets.SWITCH_UPPER, q + move) if on else max(0.0, q - move)
+        rotation = forward_rotation((1.0, 0.0, 0.0)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.05))
+        grasp = switch + (0.0, -0.014 - self.rng.uniform(0.0, 0.004), self.rng.uniform(-0.006, 0.006))
+        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
+        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(CLOSE)
+        moved = grasp + (target - q) * np.asarray(assets.SWITCH_AXIS)
+        yield from self._move(moved, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.06, 0.1), 0.0), settle=False)
+
+    def _held_offset(self, color: str) -> np.ndarray:
+        """Held block centre minus the tool-centre point."""
+        return self._block(color).pos - self.env.robot_obs()[:3]
+
+    def _release_at(self, block_center: np.ndarray, color: str) -> Iterator[np.ndarray]:
+        """Carry the held block so its centre reaches `block_center`, then let go and back off."""
+        offset = self._held_offset(color)
+        target = np.asarray(block_center) - offset
+        yield from self._move(target + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)))
+        yield from self._move(target, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._retreat_up()
+
+    def _place_in_drawer(self) -> Iterator[np.ndarray]:
+        color = self._held_color()
+        if color is None:
+            return
+        drawer = self.env.scene_state().drawer
+        x = self.layout.drawer_x + self.rng.uniform(-0.1, 0.1)
+        # The part of the drawer in front of the desk top: y in [-0.181 - drawer, -0.181].
+        y = -assets.DESK_HALF_Y - drawer * self.rng.uniform(0.35, 0.6)
+        z = assets.DRAWER_FLOOR_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.01, 0.03)
+        yield from self._move(self._cmd.pos + (0.0, 0.0, 0.04))
+        yield from self._release_at((x, y, z), color)
+
+    def _place_in_slider(self) -> Iterator[np.ndarray]:
+        color = self._held_color()
+        if color is None:
+            return
+        lo, hi = self._cabinet_opening()
+        x = self._cabinet_x(self.rng.uniform(lo, hi))
+        y = 0.09 + self.rng.normal(0.0, 0.008)
+        z = assets.SHELF_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.008, 0.015)
+        offset = self._held_offset(color)
+        tilt = self.rng.uniform(*CABINET_TILT)
+        rotation = tool_rotation(tool_yaw(self._cmd.rotation), tilt)
+        target = np.array([x, y, z]) - offset
+        front = target + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.02, 0.05))
+        yield from self._move(front, rotation)
+        offset = self._held_offset(color)
+        target = np.array([x, y, z]) - offset
+        yield from self._move(target, drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._grip(OPEN)
+        yield from self._move(self._cmd.pos + (0.0, -CABINET_BACK_OFF - 0.03, 0.01), settle=False)
+
+    def _stack(self) -> Iterator[np.ndarray]:
+        color = self._held_color()
+        if color is None:
+            return
+        state = self.env.scene_state()
+        bottoms = [
+            c for c in BLOCK_COLORS
+            if c != color and sequences.block_place(state, c, self.env.scene) == "table"
+        ]
+        if not bottoms:
+            return
+        bottom = state.blocks[bottoms[int(self.rng.integers(len(bottoms)))]]
+        yield from self._move(self._cmd.pos + (0.0, 0.0, 0.05))
+        # Turn the held block onto the bottom block's yaw (modulo half a turn).
+        held_yaw = float(self._block(color).euler[2])
+        turn = wrap_to_pi(float(bottom.euler[2]) - held_yaw)
+        turn = turn - np.pi * np.round(turn / np.pi)
+        rotation = Rotation.from_euler("z", turn) * self._cmd.rotation
+        yield from self._move(self._cmd.pos, rotation)
+        center = bottom.pos + (*self.rng.normal(0.0, 0.003, 2), sequences.BLOCK_HEIGHT + self.rng.uniform(0.004, 0.01))
+        yield from self._release_at(center, color)
+
+    def _free_table_spot(self, avoid: list[np.ndarray]) -> np.ndarray:
+        (x0, x1), (y0, y1) = sequences.SURFACES[self.env.scene]["table"]
+        for _ in range(100):
+            spot = np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1)])
+            if all(np.linalg.norm(spot - a[:2]) > 0.1 for a in avoid):
+                return spot
+        return spot
+
+    def _unstack(self) -> Iterator[np.ndarray]:
+        state = self.env.scene_state()
+        tops = [c for c in BLOCK_COLORS if sequences.block_place(state, c, self.env.scene) == "stacked_top"]
+        if not tops:
+            return
+        color = tops[0]
+        yield from self._grasp_from_above(color)
+        yield from self._move(self._cmd.pos + (0.0, 0.0, self.rng.uniform(0.06, 0.1)), drift=False)
+        others = [b.pos for c, b in self.env.scene_state().blocks.items() if c != color]
+        spot = self._free_table_spot(others)
+        z = assets.DESK_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.004, 0.01)
+        yield from self._release_at((*spot, z), color)
+
+    def _push_into_drawer(self) -> Iterator[np.ndarray]:
+        state = self.env.scene_state()
+        table = [c for c in BLOCK_COLORS if state.blocks[c].contacts == {DESK}]
+        if not table:
+            return
+        color = table[0]
+        block = self._block(color)
+        half = self._half_extent(color, float(block.euler[2]))
+        # First bring the block in front of the drawer if it lies beside it.
+        lo = self.layout.drawer_x - assets.DRAWER_WIDTH / 2 + half[0] + 0.04
+        hi = self.layout.drawer_x + assets.DRAWER_WIDTH / 2 - half[0] - 0.04
+        if not lo <= block.pos[0] <= hi:
+            goal = self.rng.uniform(lo, hi)
+            yield from self._push_x(color, goal - block.pos[0])
+            yield from self._retreat_up()
+            block = self._block(color)
+            half = self._half_extent(color, float(block.euler[2]))
+        z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
+        start = np.array([block.pos[0] + self.rng.normal(0.0, 0.006), block.pos[1] + half[1] + 0.03, z])
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
+        yield from self._move(start + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
+        yield from self._move(start, drift=False)
+        edge = -assets.DESK_HALF_Y - self.rng.uniform(0.02, 0.04)
+        yield from self._move((start[0], edge, z), drift=False, speed_range=CONTACT_SPEED_RANGE, settle=False)
+        yield from self._move(self._cmd.pos + (0.0, 0.05, 0.1), settle=False)
+
+
+def perform(env: CalvinEnv, agent: PlayAgent, task: str, on_step: Callable | None = None) -> int | None:
+    """Run the agent's motion for `task` in `env` (relative mode); returns the index of the step at
+    which the task's oracle first fired (counted from the motion's first step), or None.
+
+    `on_step(observation, rel_action, absolute_action)` is called before each step with the
+    observation the action was chosen in.
+    """
+    start = env.scene_state()
+    done_at = None
+    observation = env.last_observation if on_step is not None else None
+    for i, absolute in enumerate(agent.motion(task)):
+        if i >= MAX_TASK_STEPS:
+            break
+        action = rel_action(absolute, env.robot_obs())
+        if on_step is not None:
+            on_step(observation, action, absolute)
+        observation, *_ = env.step(action.astype(np.float32))
+        if done_at is None and is_task_done(task, start, env.scene_state()):
+            done_at = i
+    return done_at
