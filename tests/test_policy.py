@@ -23,11 +23,13 @@ def test_plugin_is_discovered_by_lerobot_in_a_fresh_process():
         "register_third_party_plugins()\n"
         "from lerobot.policies.factory import make_policy_config, get_policy_class\n"
         "c = make_policy_config('mdt', preset='paper_abcd')\n"
-        "print(type(c).__name__, c.n_decoder_layers, get_policy_class('mdt').__name__)\n"
+        "from lerobot.envs.factory import make_env_config\n"
+        "e = make_env_config('calvin', task='open_drawer')\n"
+        "print(type(e).__name__, type(c).__name__, c.n_decoder_layers, get_policy_class('mdt').__name__)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split()[-3:] == ["MDTConfig", "7", "MDTPolicy"]
+    assert out.stdout.split()[-4:] == ["CalvinEnvConfig", "MDTConfig", "7", "MDTPolicy"]
 
 
 def test_preset_sets_fields_and_explicit_values_win():
