@@ -1,0 +1,109 @@
+"""Goal sampling from play data and the latent goal alignment loss."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+from gym_calvin.synthetic import write_synthetic_play_dataset
+from lerobot_mdt.contrastive import symmetric_info_nce
+from lerobot_mdt.goals import PlayGoals, goal_offsets
+
+
+def test_geometric_goal_offsets_follow_the_truncated_law():
+    n, p = 200_000, 0.1
+    offsets = goal_offsets(n, "geometric", p=p, generator=torch.Generator().manual_seed(0)).numpy()
+    w = offsets - 10
+    assert w.min() >= 21 and w.max() <= 50
+    ks = np.arange(21, 51)
+    pmf = (1 - p) ** (ks - 2)
+    pmf /= pmf.sum()
+    empirical = np.bincount(w, minlength=51)[21:51] / n
+    # Each bin within 4 standard errors of the exact probability.
+    assert np.all(np.abs(empirical - pmf) < 4 * np.sqrt(pmf * (1 - pmf) / n))
+
+
+def test_rejection_sampling_of_the_rule_has_the_same_law():
+    rng = np.random.default_rng(0)
+    draws = 1 + rng.geometric(0.1, size=2_000_000)
+    kept = draws[(draws >= 21) & (draws <= 50)]
+    ours = goal_offsets(len(kept), "geometric", generator=torch.Generator().manual_seed(1)).numpy() - 10
+    assert abs(kept.mean() - ours.mean()) < 0.05
+    assert abs(np.median(kept) - np.median(ours)) <= 1
+
+
+def test_uniform_goal_offsets_cover_the_window():
+    w = goal_offsets(30_000, "uniform", generator=torch.Generator().manual_seed(0)).numpy() - 10
+    counts = np.bincount(w, minlength=51)[21:51]
+    assert w.min() == 21 and w.max() == 50
+    assert counts.min() > 0.8 * counts.mean()
+
+
+def test_goals_stay_in_their_episode_and_labelled_frames_take_their_window_end(tmp_path):
+    root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, labelled_window=12)
+    meta = LeRobotDatasetMetadata("local/synthetic_play", root=root)
+    goals = PlayGoals(meta, state_keys=["observation.environment_state"], image_key="observation.images.static")
+    index = torch.arange(goals.num_frames).repeat(20)
+    episode_of = index // 30
+    unlabelled = goals.goal_index(index, torch.zeros_like(index, dtype=torch.bool))
+    assert torch.all(unlabelled >= index)
+    assert torch.all(unlabelled // 30 == episode_of)  # never crosses an episode boundary
+    assert torch.all((unlabelled == episode_of * 30 + 29) | (unlabelled - index >= 31))
+    labelled = goals.goal_index(index, torch.ones_like(index, dtype=torch.bool))
+    in_window = (index % 30) >= 18
+    assert torch.all(labelled[in_window] == episode_of[in_window] * 30 + 29)
+    # The cached goal inputs are the dataset's own frames.
+    dataset = LeRobotDataset("local/synthetic_play", root=root)
+    batch = goals.goals(torch.tensor([5, 47]), torch.device("cpu"))
+    for row, frame in enumerate((5, 47)):
+        item = dataset[frame]
+        assert torch.equal(batch["observation.environment_state"][row], item["observation.environment_state"])
+        assert torch.allclose(batch["observation.images.static"][row], item["observation.images.static"], atol=1e-6)
+    cache_files = sorted(p.name for p in (root / ".mdt_goal_cache").iterdir())
+    assert cache_files == ["observation.images.static.json", "observation.images.static.npy"]
+
+
+def test_symmetric_info_nce_equals_its_closed_form():
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(5, 8, generator=g), torch.randn(5, 8, generator=g)
+    logit_scale = torch.tensor(math.log(1 / 0.07))
+    an, bn = F.normalize(a, dim=-1).numpy(), F.normalize(b, dim=-1).numpy()
+    logits = (1 / 0.07) * an @ bn.T
+
+    def cross_entropy(m: np.ndarray) -> float:
+        return float(np.mean([-m[i, i] + np.log(np.exp(m[i]).sum()) for i in range(len(m))]))
+
+    expected = (cross_entropy(logits) + cross_entropy(logits.T)) / 2
+    assert abs(symmetric_info_nce(a, b, logit_scale).item() - expected) < 1e-5
+
+
+def _two_rank_worker(rank: int, a: torch.Tensor, b: torch.Tensor, port: int, results) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    dist.init_process_group("gloo", rank=rank, world_size=2)
+    half = a.shape[0] // 2
+    local_a = a[rank * half : (rank + 1) * half].clone().requires_grad_(True)
+    loss = symmetric_info_nce(local_a, b[rank * half : (rank + 1) * half], torch.tensor(math.log(1 / 0.07)))
+    loss.backward()
+    results[rank] = (loss.item(), local_a.grad.abs().sum().item())
+    dist.destroy_process_group()
+
+
+def test_alignment_uses_the_negatives_of_both_ranks():
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(6, 8, generator=g), torch.randn(6, 8, generator=g)
+    manager = mp.Manager()
+    results = manager.dict()
+    port = 29_000 + os.getpid() % 1000
+    mp.spawn(_two_rank_worker, args=(a, b, port, results), nprocs=2, join=True)
+    full_batch = symmetric_info_nce(a, b, torch.tensor(math.log(1 / 0.07))).item()
+    local_only = symmetric_info_nce(a[:3], b[:3], torch.tensor(math.log(1 / 0.07))).item()
+    assert abs(results[0][0] - full_batch) < 1e-5 and abs(results[1][0] - full_batch) < 1e-5
+    assert abs(results[0][0] - local_only) > 1e-3
+    assert results[0][1] > 0 and results[1][1] > 0
