@@ -1,4 +1,5 @@
-"""A scripted play agent: performs each of CALVIN's 34 tasks from the env's true state.
+"""A scripted play agent: performs each of CALVIN's 34 tasks from the env's true state, and
+records play episodes (random applicable tasks back to back) with sparse language windows.
 
 The agent reads block poses, joint values and the desk's geometry (`gym_calvin.assets`) from the
 env and plans each task as a few tool-pose waypoints (approach, contact, manipulate, retreat).
@@ -16,15 +17,32 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 from tqdm import tqdm
 
 from gym_calvin import assets, sequences
+from gym_calvin.dataset import (
+    ABSOLUTE_ACTION,
+    ACTION,
+    ENVIRONMENT_STATE,
+    GRIPPER_IMAGE,
+    STATE,
+    STATIC_IMAGE,
+    LanguageWindow,
+)
 from gym_calvin.env import CalvinEnv
+from gym_calvin.language import TRAIN_SENTENCES
 from gym_calvin.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
+from gym_calvin.sequences import (
+    STATE_VALUES,
+    initial_scene_obs,
+    initial_states,
+    next_state,
+    symbolic_state,
+)
 from gym_calvin.state import BLOCK_COLORS, DESK, DRAWER, SLIDE_DOOR, SWITCH
 from gym_calvin.tasks import TASK_NAMES, is_task_done
 
@@ -47,11 +65,22 @@ GRASP_TCP_ABOVE_CENTER = (0.0, 0.006)  # grasp point above the block centre
 LIFT_HEIGHT = {"table": (0.08, 0.14), "slider": (0.045, 0.06), "drawer": (0.13, 0.17)}
 CABINET_TILT = (0.95, 1.15)  # rad the tool leans into the sliding cabinet
 CABINET_BACK_OFF = 0.09  # tool y in front of a cabinet slot before reaching in
+SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
+SWITCH_YAW = 0.0  # fingers close along the switch's axis
+SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
+FINGER_HALF_THICKNESS = 0.012  # closed fingers, half their extent along the finger axis
 PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
 PUSH_DISTANCE = (0.13, 0.16)
 ROTATE_ANGLE = (np.radians(80), np.radians(115))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
+
+# CALVIN task_D_D training split: 5,124 language windows over 512,077 frames.
+CALVIN_D_WINDOWS = 5124
+CALVIN_D_FRAMES = 512077
+CALVIN_D_WINDOWS_PER_FRAME = CALVIN_D_WINDOWS / CALVIN_D_FRAMES
+WINDOW_LENGTH = 64  # CALVIN lang_annotations: windows of nominally 64 frames, end inclusive
+_PLAY_ENV_TASK = "open_drawer"  # any task: the play loop checks the oracles itself
 
 # CALVIN task thresholds the plans aim past (tasks.py).
 SLIDER_TARGET_MOVE = (0.19, 0.26)
@@ -92,7 +121,7 @@ def tool_yaw(rotation: Rotation) -> float:
 def grasp_yaws(block_yaw: float, cube: bool) -> np.ndarray:
     """Tool yaws that close the fingers across a block's 4 cm side (any side for a cube)."""
     step = np.pi / 2 if cube else np.pi
-    return wrap_to_pi(block_yaw + step * np.arange(int(round(2 * np.pi / step))))
+    return wrap_to_pi(block_yaw + step * np.arange(round(2 * np.pi / step)))
 
 
 def nearest_yaw(candidates: np.ndarray, preferred: float) -> float:
@@ -291,7 +320,9 @@ class PlayAgent:
         x = float(np.clip(x, block.pos[0] - 0.016, block.pos[0] + 0.016))
         grasp = np.array([x, block.pos[1] + self.rng.normal(0.0, 0.004), block.pos[2] + self.rng.uniform(0.0, 0.006)])
         front = grasp + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.01, 0.04))
-        yield from self._move(front, rotation, OPEN)
+        # Lean over while high and in front of the cabinet, so the arm sweeps nothing on the desk.
+        yield from self._move(front + (0.0, -0.04, self.rng.uniform(0.08, 0.12)), rotation, OPEN, settle=False)
+        yield from self._move(front)
         yield from self._pause()
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
@@ -333,7 +364,8 @@ class PlayAgent:
         yield from self._retreat_up()
 
     def _move_slider(self, direction: str) -> Iterator[np.ndarray]:
-        """Grasp the door handle from the front and slide it."""
+        """Push the door handle sideways with the closed fingers, the tool leaning forward so that
+        the hand stays clear of the door."""
         handle, size = self._part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
         slider = self.env.scene_state().slider
         upper = self.layout.slide_upper
@@ -341,16 +373,25 @@ class PlayAgent:
             target = min(upper - 0.005, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
         else:
             target = max(0.005, slider - self.rng.uniform(*SLIDER_TARGET_MOVE))
-        rotation = forward_rotation((1.0, 0.0, 0.0)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.08))
-        front_y = handle[1] - size[1] / 2
-        grasp = np.array([handle[0], front_y + self.rng.uniform(0.004, 0.01), handle[2] + self.rng.uniform(-0.03, 0.02)])
-        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
-        yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
-        yield from self._grip(CLOSE)
         # The door moves toward -x as the joint grows (assets: axis (-1, 0, 0)).
-        yield from self._move(grasp - (target - slider, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
-        yield from self._grip(OPEN)
-        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.06, 0.1), 0.0), settle=False)
+        dx = slider - target
+        side = -np.sign(dx)
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.15), self.rng.uniform(*SLIDER_PUSH_TILT))
+        contact = np.array([
+            handle[0] + side * (size[0] / 2 + FINGER_HALF_THICKNESS + self.rng.uniform(0.005, 0.015)),
+            handle[1] + self.rng.normal(0.0, 0.003),
+            handle[2] + self.rng.uniform(-0.03, 0.0),
+        ])
+        yield from self._move(contact + (0.0, -0.06, self.rng.uniform(0.0, 0.04)), rotation, CLOSE)
+        yield from self._move(contact, drift=False)
+        yield from self._move(contact + (dx + side * 0.01, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._move(self._cmd.pos + (side * 0.02, -self.rng.uniform(0.05, 0.09), 0.02), settle=False)
+
+    def _approach_front(self, pregrasp: np.ndarray, rotation: Rotation) -> Iterator[np.ndarray]:
+        """Turn to point forward away from the desk, then come to `pregrasp`."""
+        via = np.array([pregrasp[0], min(pregrasp[1], self._cmd.pos[1]) - 0.05, max(pregrasp[2], self._cmd.pos[2])])
+        yield from self._move(via, rotation, OPEN, settle=False)
+        yield from self._move(pregrasp)
 
     def _open_drawer(self) -> Iterator[np.ndarray]:
         """Grasp the handle from the front, fingers closing vertically, and pull."""
@@ -361,7 +402,7 @@ class PlayAgent:
         rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.05))
         front_y = handle[1] - size[1] / 2
         grasp = np.array([handle[0] + self.rng.uniform(-0.03, 0.03), front_y - self.rng.uniform(0.0, 0.006), handle[2]])
-        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
+        yield from self._approach_front(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation)
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
         # The drawer opens toward -y (assets: axis (0, -1, 0)).
@@ -396,20 +437,25 @@ class PlayAgent:
         yield from self._retreat_up()
 
     def _switch(self, on: bool) -> Iterator[np.ndarray]:
-        """Grasp the switch from the front and slide it along its rail."""
+        """Grip the switch by its two ends, the tool pointing into the rail, and slide it."""
         switch, _ = self._part_box(SWITCH, pick=lambda box: 0.0)
         q = self.env.scene_state().switch
         move = self.rng.uniform(*SWITCH_TARGET_MOVE)
         target = min(assets.SWITCH_UPPER, q + move) if on else max(0.0, q - move)
-        rotation = forward_rotation((1.0, 0.0, 0.0)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.05))
-        grasp = switch + (0.0, -0.014 - self.rng.uniform(0.0, 0.004), self.rng.uniform(-0.006, 0.006))
-        yield from self._move(grasp - (0.0, self.rng.uniform(0.06, 0.1), 0.0), rotation, OPEN)
+        # The rail's normal, toward the rail: perpendicular to the switch axis (0, 0.5, 0.866).
+        _, ay, az = assets.SWITCH_AXIS
+        tilt = float(np.arctan2(az, ay))  # tool z = (0, sin tilt, -cos tilt) = (0, az, -ay)
+        rotation = tool_rotation(SWITCH_YAW + self.rng.normal(0.0, 0.04), tilt + self.rng.normal(0.0, 0.04))
+        normal = np.array([0.0, az, -ay])
+        depth = self.rng.uniform(*SWITCH_GRIP_DEPTH)
+        grasp = switch + (depth - FINGERTIP_BELOW_TCP) * normal + (self.rng.normal(0.0, 0.002), 0.0, 0.0)
+        yield from self._move(grasp - 0.06 * normal + (0.0, 0.0, self.rng.uniform(0.0, 0.03)), rotation, OPEN)
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
         moved = grasp + (target - q) * np.asarray(assets.SWITCH_AXIS)
         yield from self._move(moved, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(OPEN)
-        yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.06, 0.1), 0.0), settle=False)
+        yield from self._move(self._cmd.pos - self.rng.uniform(0.05, 0.08) * normal, settle=False)
 
     def _held_offset(self, color: str) -> np.ndarray:
         """Held block centre minus the tool-centre point."""
@@ -526,23 +572,170 @@ class PlayAgent:
         yield from self._move(self._cmd.pos + (0.0, 0.05, 0.1), settle=False)
 
 
-def perform(env: CalvinEnv, agent: PlayAgent, task: str, on_step: Callable | None = None) -> int | None:
-    """Run the agent's motion for `task` in `env` (relative mode); returns the index of the step at
-    which the task's oracle first fired (counted from the motion's first step), or None.
+def settle(env: CalvinEnv) -> dict:
+    """One step that holds the robot still; returns its observation.
+
+    A state set by `reset` has no contacts until the first physics step, and the lift, push and
+    place oracles need the start state's contacts, so a reset is followed by this step.
+    """
+    hold = np.zeros(7, dtype=np.float32)
+    hold[6] = env.robot_obs()[14]
+    observation, *_ = env.step(hold)
+    return observation
+
+
+@dataclass
+class TaskResult:
+    done_at: int | None  # step (from the motion's first) at which the oracle first fired
+    steps: int
+    observation: dict  # the env's observation after the last step
+
+
+def perform(
+    env: CalvinEnv, agent: PlayAgent, task: str, observation: dict, on_step: Callable | None = None
+) -> TaskResult:
+    """Run the agent's motion for `task` in `env` from `observation` (the env's current one).
 
     `on_step(observation, rel_action, absolute_action)` is called before each step with the
-    observation the action was chosen in.
+    observation the action was chosen in; the rel_action is exactly what the env executes.
     """
     start = env.scene_state()
     done_at = None
-    observation = env.last_observation if on_step is not None else None
-    for i, absolute in enumerate(agent.motion(task)):
-        if i >= MAX_TASK_STEPS:
+    steps = 0
+    for absolute in agent.motion(task):
+        if steps >= MAX_TASK_STEPS:
             break
         action = rel_action(absolute, env.robot_obs())
         if on_step is not None:
             on_step(observation, action, absolute)
         observation, *_ = env.step(action.astype(np.float32))
         if done_at is None and is_task_done(task, start, env.scene_state()):
-            done_at = i
-    return done_at
+            done_at = steps
+        steps += 1
+    return TaskResult(done_at, steps, observation)
+
+
+def success_rates(tasks=TASK_NAMES, trials: int = 20, scene: str = "D", seed: int = 0) -> dict[str, float]:
+    """Each task's success rate under its oracle from `trials` random start states in which it
+    applies (`sequences.sample_task_initial_state`, drawn by the env's reset)."""
+    rates = {}
+    for t, task in enumerate(tqdm(tasks, desc="tasks")):
+        env = CalvinEnv(scene=scene, task=task, obs_type="state")
+        try:
+            agent = PlayAgent(env, np.random.default_rng([seed, t]))
+            successes = 0
+            for trial in range(trials):
+                env.reset(seed=seed * 100_003 + t * 1009 + trial)
+                observation = settle(env)
+                successes += perform(env, agent, task, observation).done_at is not None
+            rates[task] = successes / trials
+        finally:
+            env.close()
+    return rates
+
+
+# --- play episodes ---------------------------------------------------------------------------
+
+
+@dataclass
+class PlayEpisode:
+    """One recorded play episode: per-frame arrays (keys of the dataset's features) and windows."""
+
+    frames: dict[str, np.ndarray]
+    windows: list[LanguageWindow]
+    completed: list[tuple[int, str]] = field(default_factory=list)  # (frame shown done, task)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frames[ACTION])
+
+
+def applicable_tasks(symbolic: dict) -> list[str]:
+    """Tasks CALVIN's state machine allows in `symbolic` (none where a block is off the map)."""
+    if any(symbolic[key] not in allowed for key, allowed in STATE_VALUES.items()):
+        return []
+    return [task for task in TASK_NAMES if next_state(symbolic, task) is not None]
+
+
+def window_probability(labelled_fraction: float, num_frames: int, num_completed: int) -> float:
+    """The chance that a completed task gets a window, so that windows/frame is `labelled_fraction`."""
+    if num_completed == 0:
+        return 0.0
+    return min(1.0, labelled_fraction * num_frames / num_completed)
+
+
+def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction: float) -> PlayEpisode:
+    """Record one play episode of at most `length` frames (fewer if no task applies any more)."""
+    rng = np.random.default_rng(seed)
+    env = CalvinEnv(scene=scene, task=_PLAY_ENV_TASK, obs_type="pixels_agent_pos" if cameras else "state")
+    try:
+        starts = initial_states()
+        symbolic = starts[int(rng.integers(len(starts)))]
+        env.reset(seed=int(rng.integers(2**31)), options={"scene_obs": initial_scene_obs(symbolic, scene, rng)})
+        observation = settle(env)
+        agent = PlayAgent(env, rng)
+        columns: dict[str, list] = {STATE: [], ENVIRONMENT_STATE: [], ACTION: [], ABSOLUTE_ACTION: []}
+        if cameras:
+            columns.update({STATIC_IMAGE: [], GRIPPER_IMAGE: []})
+
+        def record(obs: dict, rel_action: np.ndarray, absolute_action: np.ndarray) -> None:
+            columns[STATE].append(obs["agent_pos"])
+            columns[ENVIRONMENT_STATE].append(obs["environment_state"])
+            columns[ACTION].append(rel_action.astype(np.float32))
+            columns[ABSOLUTE_ACTION].append(absolute_action.astype(np.float32))
+            if cameras:
+                columns[STATIC_IMAGE].append(obs["pixels"]["static"])
+                columns[GRIPPER_IMAGE].append(obs["pixels"]["gripper"])
+
+        completed = []
+        while len(columns[ACTION]) < length:
+            tasks = applicable_tasks(symbolic_state(env.scene_state(), scene))
+            if not tasks:
+                break
+            task = tasks[int(rng.integers(len(tasks)))]
+            first = len(columns[ACTION])
+            result = perform(env, agent, task, observation, on_step=record)
+            observation = result.observation
+            # The observation after the completing step is the first that shows the task done.
+            if result.done_at is not None and first + result.done_at + 1 < length:
+                completed.append((first + result.done_at + 1, task))
+        frames = {key: np.stack(values[:length]) for key, values in columns.items()}
+    finally:
+        env.close()
+    num_frames = len(frames[ACTION])
+    p = window_probability(labelled_fraction, num_frames, len(completed))
+    windows = []
+    for end, task in completed:
+        if end < num_frames and rng.random() < p:
+            sentences = TRAIN_SENTENCES[task]
+            sentence = sentences[int(rng.integers(len(sentences)))]
+            windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))
+    return PlayEpisode(frames, windows, completed)
+
+
+def play_episode_job(job: tuple) -> PlayEpisode:
+    """`play_episode(*job)`, for process pools."""
+    return play_episode(*job)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="Success rate of the scripted play agent on each CALVIN task.")
+    parser.add_argument("--trials", type=int, default=20, help="random start states per task")
+    parser.add_argument("--scene", choices=sequences.SCENES, default="D")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tasks", nargs="*", default=list(TASK_NAMES), help="a subset of the 34 tasks")
+    args = parser.parse_args(argv)
+    if args.trials < 1:
+        parser.error("--trials must be at least 1")
+    for task in args.tasks:
+        if task not in TASK_NAMES:
+            parser.error(f"unknown task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+    rates = success_rates(args.tasks, args.trials, args.scene, args.seed)
+    width = max(map(len, rates))
+    for task, rate in rates.items():
+        print(f"{task:<{width}}  {rate:6.1%}")
+    print(f"{'mean':<{width}}  {np.mean(list(rates.values())):6.1%}")
+
+
+if __name__ == "__main__":
+    main()

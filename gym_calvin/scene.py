@@ -65,6 +65,9 @@ _LINK_PARTS = {
 }
 
 
+CONTACT_DISTANCE = 1e-3  # m: closer than this counts as touching
+
+
 class PhysicsClient:
     """A headless PyBullet client whose methods are PyBullet's functions bound to its id.
 
@@ -235,13 +238,23 @@ class TabletopScene:
             return self._parts[(body, link)]
         return self._body_parts[body]
 
+    def touching(self, uid: int) -> frozenset[str]:
+        """What a body touches: parts within CONTACT_DISTANCE, by a geometric query, so that it holds
+        right after a reset too (the solver's contact points exist only after a physics step)."""
+        others = [self.desk_uid, *(body for body in self._body_parts if body != uid)]
+        return frozenset(
+            self.part_name(c[2], c[4])
+            for other in others
+            for c in self._p.getClosestPoints(bodyA=uid, bodyB=other, distance=CONTACT_DISTANCE)
+        )
+
     def scene_state(self) -> SceneState:
-        """Snapshot for the task oracles; contacts are those of the last collision detection."""
+        """Snapshot for the task oracles."""
         slider, drawer, button, switch = self.joint_positions()
         blocks = {}
         for color, uid in self.block_uids.items():
             pos, orn = self._p.getBasePositionAndOrientation(uid)
-            contacts = frozenset(self.part_name(c[2], c[4]) for c in self._p.getContactPoints(bodyA=uid))
+            contacts = self.touching(uid)
             blocks[color] = BlockState(
                 pos=np.array(pos),
                 euler=np.array(self._p.getEulerFromQuaternion(orn)),

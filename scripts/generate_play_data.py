@@ -1,0 +1,145 @@
+"""Generate CALVIN-style play data with the scripted play agent, as a gym_calvin play dataset.
+
+A play episode starts from one of CALVIN's 192 symbolic initial states (random physical layout)
+and chains random applicable tasks (CALVIN's symbolic state machine, read off the physical scene
+after every task) back to back at 30 Hz. Each frame records robot_obs (observation.state),
+scene_obs with the blocks as red, blue, pink (observation.environment_state), CALVIN's
+rel_actions (action, exactly what the env executed) and the absolute tool-pose action
+(absolute_action), plus the static and gripper images unless --state-only.
+
+Sparse language as in CALVIN: a completed task gets a 64-frame window ending at the first frame
+that shows it done, labelled with a random training paraphrase. Each completion is labelled with
+probability p = min(1, f * L / n) for an episode of L frames with n completions, so that the
+expected number of windows per frame is f (--labelled-fraction, default CALVIN D's 5,124 windows
+over 512,077 frames) wherever the agent completes tasks often enough; otherwise every completion
+is labelled.
+
+Writing is all or nothing (`PlayDatasetWriter`): an interrupted run leaves no dataset at
+--output-root, and re-running starts again from scratch (the data is the same for the same seed
+whatever --workers); an existing dataset is only replaced with --overwrite.
+
+    python scripts/generate_play_data.py --output-root data/calvin_play_D --repo-id local/calvin_play_D \\
+        --scene D --num-frames 60000 --state-only --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gym_calvin.dataset import PlayDatasetWriter
+from gym_calvin.play_agent import CALVIN_D_WINDOWS_PER_FRAME, play_episode_job
+from gym_calvin.sequences import SCENES
+
+DEFAULT_EPISODE_LENGTH = 1000  # our design: frames per play episode
+
+
+def generate(
+    output_root: str | Path,
+    repo_id: str,
+    *,
+    scene: str = "D",
+    num_frames: int | None = None,
+    num_episodes: int | None = None,
+    episode_length: int = DEFAULT_EPISODE_LENGTH,
+    labelled_fraction: float = CALVIN_D_WINDOWS_PER_FRAME,
+    seed: int = 0,
+    cameras: bool = True,
+    workers: int = 1,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Write a play dataset of `num_frames` frames (episodes of `episode_length`, the last one
+    shorter) or of `num_episodes` episodes to `output_root`; returns its path."""
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; valid scenes: {', '.join(SCENES)}")
+    if (num_frames is None) == (num_episodes is None):
+        raise ValueError("give exactly one of num_frames and num_episodes")
+    target = num_frames if num_frames is not None else num_episodes
+    if not isinstance(target, int) or target < 1:
+        raise ValueError(f"num_frames / num_episodes must be a positive int, got {target!r}")
+    if not isinstance(episode_length, int) or episode_length < 1:
+        raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
+    if not 0.0 <= labelled_fraction <= 1.0:
+        raise ValueError(f"labelled_fraction (windows per frame) must be in [0, 1], got {labelled_fraction}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+
+    seeds = np.random.SeedSequence(seed)
+    bar = tqdm(total=target, unit="frame" if num_frames is not None else "episode", disable=not progress)
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        with PlayDatasetWriter(output_root, repo_id, cameras=cameras, overwrite=overwrite) as writer:
+            done = 0
+            while done < target:
+                # One round of episodes; episodes cut short by a stuck scene make another round.
+                if num_frames is not None:
+                    remaining = target - done
+                    lengths = [episode_length] * (remaining // episode_length)
+                    lengths += [remaining % episode_length] if remaining % episode_length else []
+                else:
+                    lengths = [episode_length] * (target - done)
+                jobs = [(scene, n, s, cameras, labelled_fraction) for n, s in zip(lengths, seeds.spawn(len(lengths)))]
+                episodes = pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs)
+                for episode in episodes:
+                    if episode.num_frames == 0:
+                        continue
+                    for i in range(episode.num_frames):
+                        writer.add_frame({key: values[i] for key, values in episode.frames.items()})
+                    writer.save_episode(windows=episode.windows)
+                    step = episode.num_frames if num_frames is not None else 1
+                    done += step
+                    bar.update(step)
+                    bar.set_postfix(windows=writer.num_windows)
+    finally:
+        if pool is not None:
+            pool.terminate()
+        bar.close()
+    return Path(output_root)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--output-root", required=True, type=Path, help="directory of the new dataset")
+    parser.add_argument("--repo-id", required=True, help="LeRobot repo id, e.g. local/calvin_play_D")
+    parser.add_argument("--scene", choices=SCENES, default="D")
+    size = parser.add_mutually_exclusive_group(required=True)
+    size.add_argument("--num-frames", type=int, help="total frames")
+    size.add_argument("--num-episodes", type=int, help="number of play episodes")
+    parser.add_argument("--episode-length", type=int, default=DEFAULT_EPISODE_LENGTH, help="frames per play episode")
+    parser.add_argument(
+        "--labelled-fraction",
+        type=float,
+        default=CALVIN_D_WINDOWS_PER_FRAME,
+        help="expected language windows per frame (default: CALVIN D's 5124/512077)",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--state-only", action="store_true", help="no cameras: state, env state and actions only")
+    parser.add_argument("--workers", type=int, default=1, help="processes generating episodes")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --output-root")
+    args = parser.parse_args(argv)
+    try:
+        root = generate(
+            args.output_root,
+            args.repo_id,
+            scene=args.scene,
+            num_frames=args.num_frames,
+            num_episodes=args.num_episodes,
+            episode_length=args.episode_length,
+            labelled_fraction=args.labelled_fraction,
+            seed=args.seed,
+            cameras=not args.state_only,
+            workers=args.workers,
+            overwrite=args.overwrite,
+        )
+    except (ValueError, FileExistsError) as error:
+        parser.error(str(error))
+    print(f"wrote {root}")
+
+
+if __name__ == "__main__":
+    main()

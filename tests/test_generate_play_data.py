@@ -1,0 +1,101 @@
+"""scripts/generate_play_data.py: short state-only and camera runs load as LeRobot datasets."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.datasets import LeRobotDataset
+
+from gym_calvin.dataset import (
+    ABSOLUTE_ACTION,
+    ACTION,
+    ENVIRONMENT_STATE,
+    GRIPPER_IMAGE,
+    STATE,
+    STATIC_IMAGE,
+    read_language_annotations,
+)
+from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.play_agent import WINDOW_LENGTH
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "generate_play_data.py"
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("generate_play_data", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def check_language(root: Path, dataset: LeRobotDataset) -> int:
+    """Windows lie inside their episodes and end-inclusive 64 frames at most; per-frame task is
+    non-empty exactly inside windows; sentences are training paraphrases, never evaluation ones."""
+    windows = read_language_annotations(root)
+    names = {int(i): name for name, i in zip(dataset.meta.tasks.index, dataset.meta.tasks["task_index"], strict=True)}
+    tasks = np.array([names[int(i)] for i in dataset.hf_dataset["task_index"]])
+    index = np.asarray(dataset.hf_dataset["index"])
+    episodes = np.asarray(dataset.hf_dataset["episode_index"])
+    inside = np.zeros(len(index), dtype=bool)
+    eval_sentences = set(EVAL_SENTENCES.values())
+    for window in windows.itertuples():
+        assert window.sentence in TRAIN_SENTENCES[window.task_name]
+        assert window.sentence not in eval_sentences
+        span = (index >= window.start_index) & (index <= window.end_index)
+        assert 0 < span.sum() <= WINDOW_LENGTH
+        assert set(episodes[span]) == {window.episode_index}
+        inside |= span
+    assert np.all((tasks != "") == inside)
+    return len(windows)
+
+
+def test_state_only_run_writes_a_valid_dataset(script, tmp_path):
+    root = tmp_path / "play"
+    script.main([
+        "--output-root", str(root), "--repo-id", "test/play", "--num-frames", "500",
+        "--episode-length", "250", "--labelled-fraction", "1.0", "--state-only", "--seed", "3",
+    ])
+    dataset = LeRobotDataset("test/play", root=root)
+    assert dataset.fps == 30
+    assert dataset.num_frames == 500 and dataset.num_episodes == 2
+    assert set(dataset.meta.features) >= {STATE, ENVIRONMENT_STATE, ACTION, ABSOLUTE_ACTION}
+    assert STATIC_IMAGE not in dataset.meta.features and GRIPPER_IMAGE not in dataset.meta.features
+    for episode in range(2):
+        meta = dataset.meta.episodes[episode]
+        assert meta["dataset_to_index"] - meta["dataset_from_index"] == 250
+    actions = np.stack(dataset.hf_dataset[ACTION])
+    assert np.all(np.abs(actions) <= 1.0) and set(np.unique(actions[:, 6])) <= {-1.0, 1.0}
+    assert np.abs(actions[:, :3]).max() > 0.5, "the robot moves"
+    # labelled fraction 1.0 asks for more windows than completed tasks: every completion is labelled.
+    assert check_language(root, dataset) >= 2
+    # The same seed gives the same data; an existing dataset needs --overwrite.
+    with pytest.raises(SystemExit):
+        script.main(["--output-root", str(root), "--repo-id", "test/play", "--num-episodes", "1", "--state-only"])
+
+
+def test_camera_run_records_both_images_and_default_density(script, tmp_path):
+    root = script.generate(
+        tmp_path / "play_cams", "test/play_cams", scene="A", num_episodes=1, episode_length=90, seed=1, cameras=True,
+        progress=False,
+    )
+    dataset = LeRobotDataset("test/play_cams", root=root)
+    assert dataset.num_frames == 90 and dataset.fps == 30
+    frame = dataset[45]
+    assert tuple(frame[STATIC_IMAGE].shape) == (3, 200, 200)
+    assert tuple(frame[GRIPPER_IMAGE].shape) == (3, 84, 84)
+    assert frame[STATIC_IMAGE].std() > 0.05
+    check_language(root, dataset)
+
+
+def test_bad_arguments_raise_clear_errors(script, tmp_path):
+    with pytest.raises(ValueError, match="exactly one"):
+        script.generate(tmp_path / "x", "test/x", num_frames=10, num_episodes=1)
+    with pytest.raises(ValueError, match="scene"):
+        script.generate(tmp_path / "x", "test/x", scene="E", num_frames=10)
+    with pytest.raises(ValueError, match="labelled_fraction"):
+        script.generate(tmp_path / "x", "test/x", num_frames=10, labelled_fraction=2.0)
+    assert not (tmp_path / "x").exists()

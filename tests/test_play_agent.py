@@ -1,0 +1,84 @@
+"""The scripted play agent: CALVIN's rel_actions, task success under the oracles, replayability."""
+
+import numpy as np
+import pytest
+
+from gym_calvin.env import CalvinEnv
+from gym_calvin.play_agent import (
+    PlayAgent,
+    perform,
+    rel_action,
+    settle,
+    success_rates,
+    window_probability,
+)
+
+
+def test_rel_action_is_calvins_clipped_and_wrapped_difference():
+    robot_obs = np.zeros(15)
+    robot_obs[:6] = [0.1, 0.2, 0.3, 3.1, 0.0, -3.1]
+    absolute = np.array([0.11, 0.15, 0.3, -3.1, 0.02, 3.1, -0.3])
+    action = rel_action(absolute, robot_obs)
+    # 0.01 m -> 0.5; -0.05 m clipped to -0.02 m -> -1; roll 3.1 -> -3.1 is +0.083 rad across pi,
+    # clipped to 0.05 -> 1; yaw -3.1 -> 3.1 is -0.083 -> -1; pitch 0.02 -> 0.4; gripper binarised.
+    np.testing.assert_allclose(action, [0.5, -1.0, 0.0, 1.0, 0.4, -1.0, -1.0], atol=1e-9)
+
+
+def test_window_probability_matches_the_windows_per_frame():
+    assert window_probability(0.01, 1000, 20) == pytest.approx(0.5)
+    assert window_probability(0.01, 1000, 5) == 1.0  # too few completions: label them all
+    assert window_probability(0.01, 1000, 0) == 0.0
+
+
+# A sample of task families: joints, lights, blocks on the table, in the cabinet and in the gripper.
+SAMPLE_TASKS = ("open_drawer", "move_slider_left", "turn_on_lightbulb", "turn_off_led",
+                "lift_red_block_table", "push_blue_block_left", "rotate_pink_block_right", "stack_block")
+
+
+def test_agent_solves_a_sample_of_tasks_under_their_oracles():
+    rates = success_rates(SAMPLE_TASKS, trials=2, scene="D", seed=1)
+    assert rates == {task: 1.0 for task in SAMPLE_TASKS}
+
+
+def test_recorded_rel_actions_replay_the_trajectory():
+    env = CalvinEnv(scene="D", task="lift_blue_block_table", obs_type="state")
+    try:
+        env.reset(seed=5)
+        start_scene, start_robot = env.scene_obs(), env.robot_obs()
+        observation = settle(env)
+        actions, tcp = [], []
+
+        def record(obs, action, absolute):
+            actions.append(action)
+            tcp.append(obs["agent_pos"][:3])
+            assert np.all(np.abs(action) <= 1.0) and abs(action[6]) == 1.0
+            assert absolute.shape == (7,) and absolute[6] == action[6]
+
+        result = perform(env, PlayAgent(env, np.random.default_rng(0)), "lift_blue_block_table", observation, record)
+        assert result.done_at is not None
+        # Replaying the rel_actions from the same start reproduces the tool path.
+        env.reset(options={"scene_obs": start_scene, "robot_obs": start_robot})
+        settle(env)
+        replayed = []
+        for action in actions:
+            replayed.append(env.robot_obs()[:3])
+            env.step(action.astype(np.float32))
+        np.testing.assert_allclose(np.array(replayed), np.array(tcp), atol=2e-3)
+    finally:
+        env.close()
+
+
+def test_agent_refuses_absolute_mode_and_unknown_tasks():
+    env = CalvinEnv(task="open_drawer", obs_type="state", action_mode="absolute")
+    try:
+        with pytest.raises(ValueError, match="relative"):
+            PlayAgent(env, np.random.default_rng(0))
+    finally:
+        env.close()
+    env = CalvinEnv(task="open_drawer", obs_type="state")
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="open_drawer"):
+            next(PlayAgent(env, np.random.default_rng(0)).motion("open_the_fridge"))
+    finally:
+        env.close()
