@@ -17,98 +17,61 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 # Values of the preset-controlled fields for each published variant.
+_PAPER = dict(
+    hidden_dim=768,
+    n_encoder_layers=4,
+    n_decoder_layers=6,
+    n_heads=4,
+    sigma_conditioning="token",
+    vision_encoder="voltron",
+    language_encoder="clip",
+    goal_image_encoder="clip",
+    goal_projection="linear",
+    sigma_embedding_mult=1,
+    transformer_weight_decay=1e-3,
+    alignment_projection_dim=128,
+)
+_CODE = dict(
+    n_encoder_layers=4,
+    sigma_conditioning="adaln",
+    language_encoder="clip",
+    goal_image_encoder="clip",
+    goal_projection="mlp",
+    sigma_embedding_mult=2,
+    transformer_weight_decay=0.05,
+)
+# Ours: small enough to train on a 2-core CPU, offline all-MiniLM-L6-v2 for language.
+_CPU = dict(
+    hidden_dim=128,
+    n_encoder_layers=2,
+    n_decoder_layers=3,
+    n_heads=4,
+    sigma_conditioning="adaln",
+    language_encoder="sentence_transformer",
+    goal_projection="mlp",
+    sigma_embedding_mult=2,
+    transformer_weight_decay=0.05,
+    alignment_projection_dim=128,
+)
 PRESETS: dict[str, dict[str, object]] = {
     # Paper, Table 3, trained and tested on CALVIN D: 86.2M trainable parameters.
-    "paper_d": dict(
-        hidden_dim=768,
-        n_encoder_layers=4,
-        n_decoder_layers=6,
-        n_heads=4,
-        sigma_conditioning="token",
-        vision_encoder="voltron",
-        language_encoder="clip",
-        goal_image_encoder="clip",
-        goal_projection="linear",
-        sigma_embedding_mult=1,
-        transformer_weight_decay=1e-3,
-        alignment_projection_dim=128,
-    ),
+    "paper_d": _PAPER,
     # Paper, Table 3, trained on CALVIN ABCD: 98.0M trainable parameters.
-    "paper_abcd": dict(
-        hidden_dim=768,
-        n_encoder_layers=4,
-        n_decoder_layers=7,
-        n_heads=12,
-        sigma_conditioning="token",
-        vision_encoder="voltron",
-        language_encoder="clip",
-        goal_image_encoder="clip",
-        goal_projection="linear",
-        sigma_embedding_mult=1,
-        transformer_weight_decay=1e-3,
-        alignment_projection_dim=128,
-    ),
+    "paper_abcd": {**_PAPER, "n_decoder_layers": 7, "n_heads": 12},
     # Code, MDT with ResNet-18 (GroupNorm) encoders trained from scratch, sigma by AdaLN.
-    "code_mdt": dict(
-        hidden_dim=512,
-        n_encoder_layers=4,
-        n_decoder_layers=6,
-        n_heads=8,
-        sigma_conditioning="adaln",
-        vision_encoder="resnet18",
-        language_encoder="clip",
-        goal_image_encoder="clip",
-        goal_projection="mlp",
-        sigma_embedding_mult=2,
-        transformer_weight_decay=0.05,
-        alignment_projection_dim=512,
-    ),
-    # Code, MDT-V with frozen Voltron encoders, sigma by AdaLN.
-    "code_mdtv": dict(
-        hidden_dim=384,
-        n_encoder_layers=4,
-        n_decoder_layers=4,
-        n_heads=8,
-        sigma_conditioning="adaln",
-        vision_encoder="voltron",
-        language_encoder="clip",
-        goal_image_encoder="clip",
-        goal_projection="mlp",
-        sigma_embedding_mult=2,
-        transformer_weight_decay=0.05,
-        alignment_projection_dim=384,
-    ),
-    # Ours: small enough to train on a 2-core CPU. State observations (robot_obs and scene_obs
-    # as tokens), goal state instead of a goal image, offline all-MiniLM-L6-v2 for language.
-    "cpu": dict(
-        hidden_dim=128,
-        n_encoder_layers=2,
-        n_decoder_layers=3,
-        n_heads=4,
-        sigma_conditioning="adaln",
-        vision_encoder="none",
-        language_encoder="sentence_transformer",
-        goal_image_encoder="state",
-        goal_projection="mlp",
-        sigma_embedding_mult=2,
-        transformer_weight_decay=0.05,
-        alignment_projection_dim=128,
-    ),
-    # Ours: both cameras through small ResNet-18s trained from scratch, on the CPU.
-    "cpu_image": dict(
-        hidden_dim=128,
-        n_encoder_layers=2,
-        n_decoder_layers=3,
-        n_heads=4,
-        sigma_conditioning="adaln",
-        vision_encoder="resnet18",
-        language_encoder="sentence_transformer",
-        goal_image_encoder="resnet18",
-        goal_projection="mlp",
-        sigma_embedding_mult=2,
-        transformer_weight_decay=0.05,
-        alignment_projection_dim=128,
-    ),
+    "code_mdt": {
+        **_CODE, "hidden_dim": 512, "n_decoder_layers": 6, "n_heads": 8, "vision_encoder": "resnet18",
+        "alignment_projection_dim": 512,
+    },
+    # Code, MDT-V with frozen Voltron encoders, sigma by AdaLN (inner model 22.5M).
+    "code_mdtv": {
+        **_CODE, "hidden_dim": 384, "n_decoder_layers": 4, "n_heads": 8, "vision_encoder": "voltron",
+        "alignment_projection_dim": 384,
+    },
+    # State observations (robot_obs and scene_obs as tokens) and goal states instead of goal images.
+    "cpu": {**_CPU, "vision_encoder": "none", "goal_image_encoder": "state"},
+    # Both cameras through ResNet-18s trained from scratch; goal images through the static one.
+    "cpu_image": {**_CPU, "vision_encoder": "resnet18", "goal_image_encoder": "resnet18"},
 }
 
 VISION_ENCODERS = ("voltron", "resnet18", "clip", "none")
