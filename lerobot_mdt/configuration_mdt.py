@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, fields
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
+from .goals import GOAL_SAMPLINGS
+
 # Values of the preset-controlled fields for each published variant.
 _PAPER = dict(
     hidden_dim=768,
@@ -80,7 +82,6 @@ GOAL_IMAGE_ENCODERS = ("clip", "resnet18", "state")
 SIGMA_CONDITIONINGS = ("token", "adaln")
 GOAL_PROJECTIONS = ("linear", "mlp")
 GOAL_MODALITIES = ("both", "language_only", "vision_only")
-GOAL_SAMPLINGS = ("geometric", "uniform")
 SAMPLER_NAMES = ("ddim", "euler", "euler_ancestral", "heun")
 SCHEDULE_NAMES = ("exponential", "karras", "linear")
 
@@ -185,7 +186,8 @@ class MDTConfig(PreTrainedConfig):
 
     # Goals from play (mdt.md, the code's rule): a future frame of the same episode at offset
     # goal_action_offset + w, w = 1 + Geometric(p) restricted to [goal_min_window, goal_max_window].
-    goal_sampling: str = "geometric"  # or "uniform" in the window (the paper's ablation)
+    # "uniform" in the window and "key_states" (gripper changes and stops) are the paper's ablations.
+    goal_sampling: str = "geometric"
     goal_geometric_p: float = 0.1
     goal_min_window: int = 21
     goal_max_window: int = 50

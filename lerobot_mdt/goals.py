@@ -20,8 +20,11 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-GOAL_SAMPLINGS = ("geometric", "uniform")
+GOAL_SAMPLINGS = ("geometric", "uniform", "key_states")
 CACHE_DIR = ".mdt_goal_cache"  # inside the dataset root; never part of a checkpoint
+KEY_STATE_STOP_SPEED = 1e-3  # m per frame (3 cm/s at 30 Hz): below it the tool counts as stopped (ours)
+TCP_XYZ = slice(0, 3)  # tool position in robot_obs / observation.state (calvin.md)
+GRIPPER_ACTION = 14  # last gripper command in robot_obs (calvin.md)
 
 
 def goal_offsets(
@@ -39,8 +42,8 @@ def goal_offsets(
     The restriction is drawn exactly by inverse CDF, which has the same law as rejection sampling.
     "uniform" draws w uniformly in [min_window, max_window] (the paper's ablation).
     """
-    if sampling not in GOAL_SAMPLINGS:
-        raise ValueError(f"unknown goal sampling {sampling!r}; valid: {GOAL_SAMPLINGS}")
+    if sampling not in ("geometric", "uniform"):
+        raise ValueError(f"goal_offsets draws 'geometric' or 'uniform' offsets, got {sampling!r}")
     if not 2 <= min_window <= max_window:
         raise ValueError(f"need 2 <= min_window ({min_window}) <= max_window ({max_window})")
     u = torch.rand(n, generator=generator, dtype=torch.float64)
@@ -53,6 +56,27 @@ def goal_offsets(
         tail = 1.0 - u * (1.0 - q**span)  # uniform on (q^span, 1]
         w = min_window + torch.floor(torch.log(tail) / np.log(q)).clamp(max=span - 1)
     return (action_offset + w).long()
+
+
+def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset: int) -> np.ndarray:
+    """The paper's key-state goals (its Alg. 3, after RLBench's key-point detection): for each frame,
+    the first key frame at least min_offset frames ahead in its episode (else the episode's last
+    frame). Key frames: the gripper command changes, or the tool stops after moving."""
+    n = len(robot_obs)
+    speed = np.zeros(n)
+    speed[1:] = np.linalg.norm(np.diff(robot_obs[:, TCP_XYZ], axis=0), axis=1)
+    gripper = np.sign(robot_obs[:, GRIPPER_ACTION])
+    key = np.zeros(n, dtype=bool)
+    key[1:] = (gripper[1:] != gripper[:-1]) | ((speed[1:] < KEY_STATE_STOP_SPEED) & (speed[:-1] >= KEY_STATE_STOP_SPEED))
+    key[episode_last] = True
+    first_key_from = np.empty(n, dtype=np.int64)
+    upcoming = n - 1
+    for i in range(n - 1, -1, -1):
+        if key[i]:
+            upcoming = i
+        first_key_from[i] = upcoming
+    target = np.minimum(np.arange(n) + min_offset, episode_last)
+    return first_key_from[target]
 
 
 def dataset_fingerprint(root: Path) -> str:
@@ -70,6 +94,7 @@ class PlayGoals:
     - states: the raw vectors of `state_keys` for every frame (read from the data parquet files);
     - images: the static camera's frames, decoded once into `<root>/.mdt_goal_cache/` (rebuilt when
       the dataset's fingerprint changes);
+    - "key_states" sampling takes the next key state instead (`next_key_states`);
     - language samples take the end frame of their labelled window (a run of equal non-empty
       `task` in the episode), unlabelled ones a sampled future frame, clipped at the episode end.
     """
@@ -88,7 +113,8 @@ class PlayGoals:
         self.root = Path(dataset_meta.root)
         self.sampling, self.p = sampling, p
         self.min_window, self.max_window, self.action_offset = min_window, max_window, action_offset
-        columns = ["index", "episode_index", "task_index", *state_keys]
+        key_state_column = ["observation.state"] if sampling == "key_states" else []
+        columns = ["index", "episode_index", "task_index", *dict.fromkeys([*state_keys, *key_state_column])]
         frames = pd.concat(
             [pd.read_parquet(path, columns=columns) for path in sorted(self.root.glob("data/**/*.parquet"))]
         ).sort_values("index")
@@ -101,6 +127,10 @@ class PlayGoals:
         for start, stop in zip(episodes["dataset_from_index"], episodes["dataset_to_index"]):
             ends[start:stop] = stop - 1
         self.episode_last = torch.from_numpy(ends)
+        self.key_state_goal = None
+        if sampling == "key_states":
+            robot_obs = np.stack(frames["observation.state"].to_numpy()).astype(np.float32)
+            self.key_state_goal = torch.from_numpy(next_key_states(robot_obs, ends, action_offset))
         self.window_end = torch.from_numpy(self._window_ends(frames, dataset_meta))
         self.image_key = image_key
         self.images = self._image_cache(dataset_meta, image_key) if image_key else None
@@ -157,10 +187,13 @@ class PlayGoals:
     def goal_index(self, index: Tensor, has_language: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """The goal frame of each sample: its window's end when labelled, else a sampled future frame."""
         index = index.long().cpu()
-        offsets = goal_offsets(
-            len(index), self.sampling, self.p, self.min_window, self.max_window, self.action_offset, generator
-        )
-        goal = torch.minimum(index + offsets, self.episode_last[index])
+        if self.key_state_goal is not None:
+            goal = self.key_state_goal[index]
+        else:
+            offsets = goal_offsets(
+                len(index), self.sampling, self.p, self.min_window, self.max_window, self.action_offset, generator
+            )
+            goal = torch.minimum(index + offsets, self.episode_last[index])
         window_end = self.window_end[index]
         use_window = has_language.cpu() & (window_end >= 0)
         return torch.where(use_window, window_end, goal)

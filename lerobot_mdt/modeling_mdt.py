@@ -53,7 +53,8 @@ from .encoders import (
 from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
 
 GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processors untouched when not features
-GOAL_IMAGE = GOAL_PREFIX + "image"
+# A goal image travels as a camera named "goal", which is what LeRobot makes of an env's `pixels/goal`.
+GOAL_IMAGE = "observation.images.goal"
 GOAL_STATE = GOAL_PREFIX + "state"
 GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
 TASK = "task"
@@ -545,7 +546,7 @@ class MDTPolicy(PreTrainedPolicy):
         if not has_language.all() and not self._has_image_goal(batch):
             raise ValueError(
                 "MDT needs a goal for every sample: a non-empty 'task' string or a goal image "
-                f"({GOAL_IMAGE!r}) / goal state ('goal.state', 'goal.environment_state')"
+                f"({GOAL_IMAGE!r}) / goal state ({GOAL_STATE!r}, {GOAL_ENV_STATE!r})"
             )
         tokens = None
         if not has_language.all():

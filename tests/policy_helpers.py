@@ -70,5 +70,5 @@ def raw_batch(config: MDTConfig, batch_size: int = 4, seed: int = 0, tasks: list
     if config.image_features:
         batch[STATIC] = torch.rand(batch_size, 3, 200, 200, generator=g)
         batch[GRIPPER] = torch.rand(batch_size, 3, 84, 84, generator=g)
-        batch["observation.goal.image"] = torch.rand(batch_size, 3, 200, 200, generator=g)
+        batch["observation.images.goal"] = torch.rand(batch_size, 3, 200, 200, generator=g)
     return batch

@@ -107,3 +107,20 @@ def test_alignment_uses_the_negatives_of_both_ranks():
     assert abs(results[0][0] - full_batch) < 1e-5 and abs(results[1][0] - full_batch) < 1e-5
     assert abs(results[0][0] - local_only) > 1e-3
     assert results[0][1] > 0 and results[1][1] > 0
+
+
+def test_key_state_goals_are_the_next_gripper_change_or_stop():
+    from lerobot_mdt.goals import next_key_states
+
+    n = 60
+    robot_obs = np.zeros((n, 15), dtype=np.float32)
+    robot_obs[:, 14] = 1.0
+    robot_obs[25:, 14] = -1.0  # the gripper closes at frame 25
+    robot_obs[:40, 0] = np.arange(40) * 0.01  # moving until frame 39, stopped from frame 40
+    robot_obs[40:, 0] = 0.39
+    episode_last = np.full(n, n - 1)
+    goals = next_key_states(robot_obs, episode_last, min_offset=10)
+    assert goals[0] == 25 and goals[15] == 25  # first key frame at least 10 ahead
+    assert goals[16] == 40 and goals[30] == 40  # the stop
+    assert goals[31] == n - 1  # nothing but the episode end after that
+    assert np.all(goals >= np.minimum(np.arange(n) + 10, n - 1))

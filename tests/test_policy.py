@@ -100,7 +100,7 @@ def test_image_goal_inference_without_language():
     batch = pre(raw_batch(policy.config, tasks=["", "", "", ""]))
     torch.manual_seed(0)
     a = policy.predict_action_chunk(batch)
-    batch["observation.goal.image"] = torch.rand_like(batch["observation.goal.image"])
+    batch["observation.images.goal"] = torch.rand_like(batch["observation.images.goal"])
     torch.manual_seed(0)
     b = policy.predict_action_chunk(batch)
     assert not torch.allclose(a, b)  # the goal image steers the actions
