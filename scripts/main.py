@@ -1,62 +1,139 @@
-"""The main job on an embedded default: make a play dataset, then train MDT on it with `lerobot-train`.
+"""The main job: play data in scene D -> `lerobot-train` MDT -> `lerobot-eval` on CALVIN -> CALVIN's table.
 
-    .venv/bin/python scripts/main.py [--output-dir outputs/main] [--steps 200]
+    .venv/bin/python scripts/main.py                      # the CPU default (state observations)
+    .venv/bin/python scripts/main.py --preset paper_d --cameras --device cuda --frames 500000 \\
+        --steps 20000 --batch-size 128 --chains 1000      # paper scale on a GPU machine
 
-The dataset is the synthetic goal-reaching play data of `gym_calvin.synthetic` (both cameras,
-sparse language); the policy is the `cpu_image` preset. Everything is written under --output-dir.
+Steps (each skipped when its output exists, so an interrupted run continues):
+1. generate a play dataset with the scripted agent (`scripts/generate_play_data.py`);
+2. train with the unchanged `lerobot-train --policy.type=mdt --env.type=calvin`;
+3. evaluate the first N of CALVIN's 1000 chains and every one of the 34 tasks with `lerobot-eval`;
+4. print CALVIN's table (SR(1)..SR(5), average length) and per-task success, write results.md and a PNG.
 """
 
 from __future__ import annotations
 
 import argparse
-import shutil
+import json
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from gym_calvin.synthetic import write_synthetic_play_dataset
+sys.path.insert(0, str(Path(__file__).parent))
+
+from generate_play_data import generate  # noqa: E402
+
+from gym_calvin.results import calvin_table, format_table, plot_table  # noqa: E402
+
+BIN = Path(sys.executable).parent
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
+    parser.add_argument("--scene", default="D")
+    parser.add_argument("--frames", type=int, default=60_000, help="play-data frames to generate")
+    parser.add_argument("--cameras", action="store_true", help="record and train on both cameras")
+    parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
+    parser.add_argument("--steps", type=int, default=8_000, help="lerobot-train steps")
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
+    parser.add_argument("--task-episodes", type=int, default=5, help="episodes per single task (34 tasks)")
+    parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
+    parser.add_argument("--seed", type=int, default=0)
+    return parser.parse_args(argv)
+
+
+def run(command: list[str], log: Path) -> None:
+    """Run a command, teeing its output to a log file; fail loudly with the log's tail."""
+    print("$", " ".join(command), flush=True)
+    with log.open("w") as f:
+        process = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT)
+    if process.returncode != 0:
+        raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
+
+
+def evaluate(args, checkpoint: Path, task: str, n_episodes: int, out: Path) -> dict:
+    if not (out / "eval_info.json").exists():
+        obs_type = "pixels_agent_pos" if args.cameras else "state"
+        run(
+            [
+                str(BIN / "lerobot-eval"),
+                f"--policy.path={checkpoint}",
+                f"--policy.device={args.device}",
+                "--env.type=calvin",
+                f"--env.task={task}",
+                f"--env.scene={args.scene}",
+                f"--env.obs_type={obs_type}",
+                f"--eval.n_episodes={n_episodes}",
+                f"--eval.batch_size={args.eval_batch_size}",
+                f"--output_dir={out}",
+            ],
+            out.parent / f"{out.name}.log",
+        )
+    return json.loads((out / "eval_info.json").read_text())
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
-    parser.add_argument("--episodes", type=int, default=16, help="play episodes in the dataset")
-    parser.add_argument("--frames-per-episode", type=int, default=60)
-    parser.add_argument("--steps", type=int, default=200, help="lerobot-train steps")
-    parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--preset", default="cpu_image")
-    args = parser.parse_args(argv)
-
-    dataset = args.output_dir / "dataset"
-    train_dir = args.output_dir / "train"
-    if not dataset.exists():
-        print(f"writing the play dataset to {dataset}")
-        write_synthetic_play_dataset(dataset, num_episodes=args.episodes, frames_per_episode=args.frames_per_episode)
-    if train_dir.exists():
-        shutil.rmtree(train_dir)  # our own previous run's output, never user data
-    command = [
-        str(Path(sys.executable).with_name("lerobot-train")),
-        "--policy.type=mdt",
-        f"--policy.preset={args.preset}",
-        "--policy.device=cpu",
-        "--policy.static_image_size=96",
-        "--policy.gripper_image_size=64",
-        "--dataset.repo_id=local/synthetic_play",
-        f"--dataset.root={dataset.absolute()}",
-        f"--steps={args.steps}",
-        f"--batch_size={args.batch_size}",
-        f"--save_freq={args.steps}",
-        "--log_freq=20",
-        "--num_workers=0",
-        f"--output_dir={train_dir.absolute()}",
-        "--wandb.enable=false",
-    ]
-    print("running:", " ".join(command))
-    start = time.time()
-    subprocess.run(command, check=True)
+    args = parse_args(argv)
+    out = args.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}"
+    train_dir = out / f"train_{args.preset}_{args.steps}"
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
-    print(f"trained {args.steps} steps in {time.time() - start:.0f} s; checkpoint: {checkpoint}")
+    timings = {}
+
+    start = time.time()
+    if not dataset.exists():
+        generate(dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras, seed=args.seed)
+    timings["generate_s"] = time.time() - start
+
+    start = time.time()
+    if not checkpoint.exists():
+        run(
+            [
+                str(BIN / "lerobot-train"),
+                "--policy.type=mdt",
+                f"--policy.preset={args.preset}",
+                f"--policy.device={args.device}",
+                "--env.type=calvin",
+                f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
+                f"--env_eval_freq={args.steps + 1}",
+                f"--dataset.repo_id=local/{dataset.name}",
+                f"--dataset.root={dataset.absolute()}",
+                f"--steps={args.steps}",
+                f"--batch_size={args.batch_size}",
+                f"--save_freq={args.steps}",
+                "--log_freq=200",
+                "--num_workers=0",
+                f"--seed={args.seed}",
+                f"--output_dir={train_dir.absolute()}",
+                "--wandb.enable=false",
+            ],
+            out / f"{train_dir.name}.log",
+        )
+    timings["train_s"] = time.time() - start
+
+    start = time.time()
+    chains = calvin_table(evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains"))
+    tasks = calvin_table(evaluate(args, checkpoint, "all_tasks", args.task_episodes * 34, out / "eval_tasks"))
+    timings["eval_s"] = time.time() - start
+
+    report = "\n\n".join(
+        [
+            f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
+            f"dataset: {dataset} ({args.frames} frames), {args.steps} steps x batch {args.batch_size}",
+            "## Long-horizon chains\n\n" + format_table(chains),
+            "## Single tasks (language goals)\n\n" + format_table(tasks),
+            "timings (s): " + json.dumps({k: round(v) for k, v in timings.items()}),
+        ]
+    )
+    (out / "results.md").write_text(report + "\n")
+    plot_table(chains, out / "calvin_table.png")
+    print(report)
+    print(f"\nresults: {out / 'results.md'}, plot: {out / 'calvin_table.png'}, videos: {out}/eval_*/videos")
 
 
 if __name__ == "__main__":
