@@ -6,6 +6,9 @@ Observation (a dict, the keys LeRobot maps to `observation.*`):
 - "environment_state": CALVIN's scene_obs (24) float32 with the blocks always as red, blue, pink
   (`gym_calvin.scene.to_rgb_order`); `scene_obs()` gives the scene's own CALVIN order.
 
+- "pixels"/"goal": 200x200x3 uint8 with `goal_type="image"`: the static camera's view of a state in
+  which the current (sub)task is done (`gym_calvin.goal_image`); `task_description` is then "".
+
 Action (7): relative (default) `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by
 0.02 m / 0.05 rad and added to an internal target pose that starts at the measured tool pose;
 or absolute `[x, y, z, roll, pitch, yaw, gripper]`. Values outside the action space are clipped
@@ -15,6 +18,7 @@ to it; the gripper opens for a positive value and closes otherwise.
 from __future__ import annotations
 
 import importlib.util
+import logging
 
 import gymnasium as gym
 import numpy as np
@@ -37,6 +41,7 @@ ACTION_DIM = 7
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
 ACTION_MODES = ("relative", "absolute")
 RENDERERS = ("tiny", "egl")
+GOAL_TYPES = ("language", "image")
 
 # calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
 STATIC_CAMERA = {
@@ -57,6 +62,17 @@ ABSOLUTE_HIGH = np.array([0.6, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.flo
 GRASPED_BLOCK_OPENING = sequences.BLOCK_HEIGHT
 
 
+logger = logging.getLogger(__name__)
+
+
+def chain_index(seed: int) -> int:
+    """The evaluation chain a long-horizon episode seeded with `seed` runs: `seed % 1000`.
+
+    lerobot-eval seeds episode i with `--seed` (default 1000) + i, so its first N episodes run
+    CALVIN's first N chains."""
+    return int(seed) % sequences.NUM_EVAL_CHAINS
+
+
 def _check_choice(name: str, value: str, choices) -> None:
     if value not in choices:
         raise ValueError(f"Unknown {name} {value!r}; valid values: {', '.join(choices)}")
@@ -69,8 +85,12 @@ class CalvinEnv(gym.Env):
     completed subtask, terminated after 5 successes or when a subtask runs out of its 360 steps;
     `info["is_success"]` when all 5 succeed) or one of the 34 task names (a random start state in
     which the task applies, reward 1 and termination when done, at most 360 steps).
-    reset options: "chain_index" (long_horizon), "scene_obs" (24, CALVIN's block order) and
-    "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
+    reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
+    `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
+    and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
+    goal_type: "language" (the instruction is `task_description`) or "image" (a goal image in
+    `obs["pixels"]["goal"]`, a new one when a chain's subtask switches; `info["goal_reached"]` is
+    False where the play agent did not reach the goal and the image shows where it got to).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -83,12 +103,14 @@ class CalvinEnv(gym.Env):
         action_mode: str = "relative",
         renderer: str = "tiny",
         render_mode: str | None = "rgb_array",
+        goal_type: str = "language",
     ):
         _check_choice("scene", scene, SCENES)
         _check_choice("task", task, (LONG_HORIZON, *TASK_NAMES))
         _check_choice("obs_type", obs_type, OBS_TYPES)
         _check_choice("action_mode", action_mode, ACTION_MODES)
         _check_choice("renderer", renderer, RENDERERS)
+        _check_choice("goal_type", goal_type, GOAL_TYPES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, self.metadata["render_modes"])
         self.scene = scene
@@ -96,6 +118,7 @@ class CalvinEnv(gym.Env):
         self.obs_type = obs_type
         self.action_mode = action_mode
         self.render_mode = render_mode
+        self.goal_type = goal_type
 
         self._p = PhysicsClient()
         self._renderer = self._start_renderer(renderer)
@@ -121,10 +144,11 @@ class CalvinEnv(gym.Env):
         }
         cameras = {"pixels_agent_pos": ("static", "gripper"), "pixels_static": ("static",), "state": ()}[obs_type]
         self._cameras = cameras
-        if cameras:
-            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"]}
+        images = (*cameras, "goal") if goal_type == "image" else cameras
+        if images:
+            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"], "goal": STATIC_CAMERA["size"]}
             observation["pixels"] = spaces.Dict(
-                {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in cameras}
+                {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in images}
             )
         self.observation_space = spaces.Dict(observation)
 
@@ -133,6 +157,13 @@ class CalvinEnv(gym.Env):
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start: SceneState | None = None
+        self._goal_renderer = None
+        if goal_type == "image":
+            from gym_calvin.goal_image import GoalRenderer  # it builds on this module
+
+            self._goal_renderer = GoalRenderer(scene, renderer)
+        self._goals: list[np.ndarray] = []
+        self._goals_reached: list[bool] = []
 
     # --- rendering ----------------------------------------------------------------------------
 
@@ -195,35 +226,46 @@ class CalvinEnv(gym.Env):
 
     @property
     def current_subtask(self) -> str:
-        return self._subtasks[min(self._completed, len(self._subtasks) - 1)]
+        return self._subtasks[self._subtask_index()]
 
     @property
     def task_description(self) -> str:
-        """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy)."""
+        """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy);
+        "" with image goals."""
         if not self._subtasks:
             raise RuntimeError("Call reset() before reading task_description")
-        return EVAL_SENTENCES[self.current_subtask]
+        return "" if self.goal_type == "image" else EVAL_SENTENCES[self.current_subtask]
+
+    def _subtask_index(self) -> int:
+        return min(self._completed, len(self._subtasks) - 1)
 
     def _observation(self) -> dict:
         obs = {
             "agent_pos": self._robot.robot_obs().astype(np.float32),
             "environment_state": to_rgb_order(self._scene.scene_obs(), self.scene).astype(np.float32),
         }
+        pixels = {}
         if self._cameras:
-            images = {"static": self.render_static}
+            pixels["static"] = self.render_static()
             if "gripper" in self._cameras:
-                images["gripper"] = self.render_gripper
-            obs["pixels"] = {name: render() for name, render in images.items()}
+                pixels["gripper"] = self.render_gripper()
+        if self._goals:
+            pixels["goal"] = self._goals[self._subtask_index()].copy()
+        if pixels:
+            obs["pixels"] = pixels
         return obs
 
     def _info(self) -> dict:
-        return {
+        info = {
             "is_success": self._completed == len(self._subtasks),
             "completed": self._completed,
             "subtask": self.current_subtask,
             "chain_index": self._chain_index,
             "tasks": self._subtasks,
         }
+        if self._goals:
+            info["goal_reached"] = self._goals_reached[self._subtask_index()]
+        return info
 
     # --- episode ------------------------------------------------------------------------------
 
@@ -235,7 +277,7 @@ class CalvinEnv(gym.Env):
             chains = sequences.get_sequences()
             index = options.get("chain_index")
             if index is None:
-                index = int(self.np_random.integers(len(chains)))
+                index = chain_index(seed) if seed is not None else int(self.np_random.integers(len(chains)))
             elif not 0 <= int(index) < len(chains):
                 raise ValueError(f"chain_index must be in [0, {len(chains)}), got {index}")
             self._chain_index = int(index)
@@ -257,7 +299,18 @@ class CalvinEnv(gym.Env):
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start = self._scene.scene_state()
+        if self._goal_renderer is not None:
+            self._render_goals(seed)
         return self._observation(), self._info()
+
+    def _render_goals(self, seed: int | None) -> None:
+        agent_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+        self._goals, self._goals_reached = self._goal_renderer.render(
+            self._subtasks, self.scene_obs(), self.robot_obs(), agent_rng
+        )
+        for task, reached in zip(self._subtasks, self._goals_reached, strict=True):
+            if not reached:
+                logger.warning("goal image for %s (seed %s) shows a state where the task is not done", task, seed)
 
     def _reset_robot(self, robot_obs, symbolic: dict | None):
         if robot_obs is not None:
@@ -303,6 +356,9 @@ class CalvinEnv(gym.Env):
         return self._observation(), reward, terminated, False, self._info()
 
     def close(self):
+        if self._goal_renderer is not None:
+            self._goal_renderer.close()
+            self._goal_renderer = None
         if self._p is not None:
             self._p.close()
             self._p = None

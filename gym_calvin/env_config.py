@@ -1,11 +1,21 @@
-"""`CalvinEnvConfig`: the `calvin` env type for LeRobot (`--env.type=calvin`)."""
+"""`CalvinEnvConfig`: the `calvin` env type for LeRobot (`--env.type=calvin`).
+
+`--env.task=long_horizon` evaluates CALVIN's 5-task chains as suite "calvin" (task_id 0; episode i
+of lerobot-eval runs chain `(--seed + i) % 1000`). `--env.task=all_tasks`, one task name or a
+comma-separated list of them evaluates each task from random valid start states as suite
+"calvin_tasks", with task_id the task's index in `TASK_NAMES`. `--env.goal_type=image` replaces the
+instruction by a goal image, `observation.images.goal`.
+"""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from gym_calvin.assets import SCENES
@@ -13,6 +23,7 @@ from gym_calvin.env import (
     ACTION_DIM,
     ACTION_MODES,
     CHAIN_LENGTH,
+    GOAL_TYPES,
     GRIPPER_CAMERA,
     LONG_HORIZON,
     OBS_TYPES,
@@ -20,9 +31,35 @@ from gym_calvin.env import (
     ROBOT_OBS_DIM,
     STATIC_CAMERA,
     SUBTASK_MAX_STEPS,
+    CalvinEnv,
 )
 from gym_calvin.scene import SCENE_OBS_DIM
 from gym_calvin.tasks import TASK_NAMES
+
+ALL_TASKS = "all_tasks"
+CHAIN_SUITE = "calvin"
+TASK_SUITE = "calvin_tasks"
+
+
+def parse_tasks(task: str) -> tuple[str, ...]:
+    """The single tasks `task` names: "all_tasks" (CALVIN's 34), one task or a comma-separated list."""
+    if task == ALL_TASKS:
+        return TASK_NAMES
+    names = tuple(name.strip() for name in task.split(",") if name.strip())
+    unknown = [name for name in names if name not in TASK_NAMES]
+    if not names or unknown:
+        raise ValueError(
+            f"Unknown calvin env task {task!r} (bad names: {unknown}); valid values: {LONG_HORIZON}, {ALL_TASKS}, "
+            f"or a comma-separated list of: {', '.join(TASK_NAMES)}"
+        )
+    if len(set(names)) != len(names):
+        raise ValueError(f"calvin env task {task!r} names a task twice")
+    return names
+
+
+def _make_env(gym_id: str, kwargs: dict) -> gym.Env:
+    """`gym.make`, from this module so that async workers import gym_calvin (and its gym ids)."""
+    return gym.make(gym_id, **kwargs)
 
 
 def max_episode_steps(task: str) -> int:
@@ -33,9 +70,11 @@ def max_episode_steps(task: str) -> int:
 @EnvConfig.register_subclass("calvin")
 @dataclass
 class CalvinEnvConfig(EnvConfig):
-    """CALVIN tabletop: `task` is "long_horizon" (CALVIN's 5-task chains) or one of the 34 tasks."""
+    """CALVIN tabletop: `task` is "long_horizon" (CALVIN's 5-task chains), "all_tasks" or a
+    comma-separated list of single tasks; `goal_type` "language" or "image"."""
 
     task: str = LONG_HORIZON
+    goal_type: str = "language"
     scene: str = "D"
     fps: int = 30
     episode_length: int | None = None  # None: max_episode_steps(task)
@@ -57,8 +96,10 @@ class CalvinEnvConfig(EnvConfig):
     )
 
     def __post_init__(self):
+        if self.task != LONG_HORIZON:
+            parse_tasks(self.task)
         for name, value, choices in (
-            ("task", self.task, (LONG_HORIZON, *TASK_NAMES)),
+            ("goal_type", self.goal_type, GOAL_TYPES),
             ("scene", self.scene, SCENES),
             ("obs_type", self.obs_type, OBS_TYPES),
             ("action_mode", self.action_mode, ACTION_MODES),
@@ -76,6 +117,15 @@ class CalvinEnvConfig(EnvConfig):
         if self.obs_type == "pixels_agent_pos":
             size = GRIPPER_CAMERA["size"]
             self.features["pixels/gripper"] = PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3))
+        if self.goal_type == "image":
+            size = STATIC_CAMERA["size"]
+            self.features["pixels/goal"] = PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3))
+            self.features_map["pixels/goal"] = f"{OBS_IMAGES}.goal"
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """The single tasks of a task-suite run; () for long_horizon."""
+        return () if self.task == LONG_HORIZON else parse_tasks(self.task)
 
     @property
     def gym_kwargs(self) -> dict:
@@ -86,4 +136,41 @@ class CalvinEnvConfig(EnvConfig):
             "renderer": self.renderer,
             "render_mode": self.render_mode,
             "max_episode_steps": self.episode_length,
+            "goal_type": self.goal_type,
         }
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        """{"calvin": {0: chains}} for long_horizon, else {"calvin_tasks": {TASK_NAMES index: task}}.
+
+        Sub-envs freeze once their episode ends (LeRobot's `FreezeAfterEpisodeEnd`), so a batch
+        does not simulate, render goals or autoreset for episodes the rollout has finished with.
+        Async envs start their workers when first used, one task at a time.
+        """
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be at least 1, got {n_envs}")
+        tasks = self.tasks or (LONG_HORIZON,)
+        spaces = self._spaces(tasks[0]) if use_async_envs and n_envs > 1 else None
+        envs = {task: self._vector_env(task, n_envs, spaces) for task in tasks}
+        if self.task == LONG_HORIZON:
+            return {CHAIN_SUITE: {0: envs[LONG_HORIZON]}}
+        return {TASK_SUITE: {TASK_NAMES.index(task): env for task, env in envs.items()}}
+
+    def _vector_env(self, task: str, n_envs: int, spaces: tuple | None):
+        """Sync, or lazily started async (`spaces` given) vector env of `n_envs` copies of `task`."""
+        kwargs = {"disable_env_checker": self.disable_env_checker, **self.gym_kwargs}
+        make_env = functools.partial(_make_env, f"gym_calvin/{task}", kwargs)
+        if spaces is not None:
+            return _LazyAsyncVectorEnv([make_env] * n_envs, *spaces)
+        return gym.vector.SyncVectorEnv(
+            [freeze_after_episode_end(make_env) for _ in range(n_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP,
+        )
+
+    def _spaces(self, task: str) -> tuple:
+        """(observation_space, action_space, metadata) of a sub-env; the same for every task."""
+        kwargs = {key: value for key, value in self.gym_kwargs.items() if key != "max_episode_steps"}
+        env = CalvinEnv(task=task, **kwargs)
+        try:
+            return env.observation_space, env.action_space, env.metadata
+        finally:
+            env.close()

@@ -1,12 +1,19 @@
-"""CALVIN's long-horizon results table from lerobot-eval's `eval_info.json`.
+"""CALVIN's results tables from lerobot-eval's `eval_info.json`.
 
-The chain env gives reward +1 per completed subtask, so an episode's sum reward is the number of
-subtasks its chain completed before the first failure (0-5). From those CALVIN reports SR(k), the
-fraction of chains with at least k completed subtasks, and the average length, their mean.
-Per-task success rates need each chain's task names: a subtask is attempted when every earlier
-one in its chain succeeded, and succeeds when the chain got past it.
+Long-horizon run (suite "calvin"): the chain env gives reward +1 per completed subtask, so an
+episode's sum reward is the number of subtasks its chain completed before the first failure (0-5).
+From those CALVIN reports SR(k), the fraction of chains with at least k completed subtasks, and
+the average length, their mean. Per-task rates need each episode's chain: lerobot-eval 0.6.1's
+eval_info.json keeps no seeds, but it seeds episode i of every task with `--seed` + i, and the
+env runs chain `seed % 1000` (`gym_calvin.env.chain_index`), so pass the eval's `--seed` (default
+1000, as lerobot-eval's). A subtask is attempted when every earlier one in its chain succeeded,
+and succeeds when the chain got past it.
 
-    python -m gym_calvin.results outputs/eval/eval_info.json [--calvin-chains] [--plot sr.png]
+Single-task run (suite "calvin_tasks"): task_id is the index in `TASK_NAMES`; the table gives each
+task's success rate and their mean. Image-goal runs flag unreached goal images only in the env's
+info (`goal_reached`), which eval_info.json does not keep.
+
+    python -m gym_calvin.results outputs/eval/eval_info.json [--seed 1000] [--plot sr.png]
 """
 
 from __future__ import annotations
@@ -16,24 +23,32 @@ import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from gym_calvin.env import chain_index
+from gym_calvin.env_config import CHAIN_SUITE, TASK_SUITE
+from gym_calvin.tasks import TASK_NAMES
+
 MAX_CHAIN_LENGTH = 5  # CALVIN chains have 5 subtasks
+DEFAULT_SEED = 1000  # lerobot-eval's default --seed
 
 
-def chain_lengths(eval_info: dict, suite: str | None = None) -> list[int]:
-    """Completed subtasks per episode, episodes in order of (task_group, task_id) then as run.
-
-    `suite` keeps only the `per_task` entries of that task group.
-    """
+def _entries(eval_info: dict, suite: str) -> list[dict]:
+    """`per_task` entries of `suite`, in task_id order."""
     if "per_task" not in eval_info:
         raise ValueError(
             "eval_info has no 'per_task' list; pass the dict lerobot-eval writes to eval_info.json"
         )
-    entries = [e for e in eval_info["per_task"] if suite is None or e["task_group"] == suite]
+    entries = [e for e in eval_info["per_task"] if e["task_group"] == suite]
     if not entries:
         groups = sorted({e["task_group"] for e in eval_info["per_task"]})
         raise ValueError(f"no per_task entries for suite {suite!r}; suites present: {groups}")
-    lengths = []
-    for entry in sorted(entries, key=lambda e: (e["task_group"], e["task_id"])):
+    return sorted(entries, key=lambda e: e["task_id"])
+
+
+def chain_records(eval_info: dict, seed: int = DEFAULT_SEED) -> list[tuple[int, int]]:
+    """(chain index, completed subtasks) per episode of the "calvin" suite; episode i ran with
+    seed `seed + i`."""
+    records = []
+    for entry in _entries(eval_info, CHAIN_SUITE):
         for episode, reward in enumerate(entry["metrics"]["sum_rewards"]):
             completed = round(reward)
             if abs(reward - completed) > 1e-6 or not 0 <= completed <= MAX_CHAIN_LENGTH:
@@ -41,8 +56,8 @@ def chain_lengths(eval_info: dict, suite: str | None = None) -> list[int]:
                     f"episode {episode} of {entry['task_group']}/{entry['task_id']} has sum reward {reward}; "
                     f"a chain episode's sum reward is its number of completed subtasks, 0..{MAX_CHAIN_LENGTH}"
                 )
-            lengths.append(completed)
-    return lengths
+            records.append((chain_index(seed + episode), completed))
+    return records
 
 
 def success_rates(lengths: Sequence[int]) -> list[float]:
@@ -71,25 +86,51 @@ def per_task_success(records: Iterable[tuple[Sequence[str], int]]) -> dict[str, 
 
 
 def calvin_table(
-    eval_info: dict, chains: Sequence[Sequence[str]] | None = None, suite: str | None = None
+    eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Sequence[str]] | None = None
 ) -> dict:
-    """CALVIN's table: n_chains, success_rates (SR 1..5), avg_len, and per_task when `chains` gives
-    the task names of each episode's chain (in `chain_lengths` order)."""
-    lengths = chain_lengths(eval_info, suite)
-    table = {
+    """CALVIN's table: n_chains, success_rates (SR 1..5), avg_len and per_task.
+
+    `chains` gives the task names of each chain index (default: CALVIN's 1000 evaluation chains)."""
+    records = chain_records(eval_info, seed)
+    if chains is None:
+        from gym_calvin.sequences import get_sequences
+
+        chains = [tasks for _, tasks in get_sequences()]
+    missing = sorted({index for index, _ in records if index >= len(chains)})
+    if missing:
+        raise ValueError(f"chain indices {missing} have no task names ({len(chains)} chains given)")
+    lengths = [completed for _, completed in records]
+    return {
         "n_chains": len(lengths),
         "success_rates": success_rates(lengths),
         "avg_len": sum(lengths) / len(lengths),
+        "per_task": per_task_success((chains[index], completed) for index, completed in records),
     }
-    if chains is not None:
-        if len(chains) < len(lengths):
-            raise ValueError(f"{len(lengths)} episodes but only {len(chains)} chains to match them with")
-        table["per_task"] = per_task_success(zip(chains, lengths))
-    return table
+
+
+def task_suite_table(eval_info: dict) -> dict:
+    """Single-task run: per task (by name) episodes, successes and rate; `mean_rate` over tasks."""
+    per_task = {}
+    for entry in _entries(eval_info, TASK_SUITE):
+        task_id = entry["task_id"]
+        if not 0 <= task_id < len(TASK_NAMES):
+            raise ValueError(
+                f"task_id {task_id} of suite {TASK_SUITE!r} is not an index of the {len(TASK_NAMES)} tasks"
+            )
+        successes = [bool(s) for s in entry["metrics"]["successes"]]
+        if not successes:
+            raise ValueError(f"task {TASK_NAMES[task_id]} has no episodes")
+        per_task[TASK_NAMES[task_id]] = {
+            "episodes": len(successes),
+            "successes": sum(successes),
+            "rate": sum(successes) / len(successes),
+        }
+    rates = [row["rate"] for row in per_task.values()]
+    return {"n_tasks": len(per_task), "mean_rate": sum(rates) / len(rates), "per_task": per_task}
 
 
 def format_table(table: dict) -> str:
-    """The table as markdown: SR(1..5) and average length, then per-task rates if present."""
+    """The chain table as markdown: SR(1..5) and average length, then per-task rates."""
     header = "| Chains | " + " | ".join(f"SR {k}" for k in range(1, MAX_CHAIN_LENGTH + 1)) + " | Avg. Len. |"
     lines = [
         header,
@@ -97,70 +138,87 @@ def format_table(table: dict) -> str:
         f"| {table['n_chains']} | "
         + " | ".join(f"{100 * sr:.1f}%" for sr in table["success_rates"])
         + f" | {table['avg_len']:.2f} |",
+        "",
+        "| Task | Success | Attempts |",
+        "|---|---|---|",
     ]
-    if "per_task" in table:
-        lines += ["", "| Task | Success | Attempts |", "|---|---|---|"]
-        lines += [
-            f"| {task} | {100 * row['rate']:.1f}% | {row['attempts']} |"
-            for task, row in table["per_task"].items()
-        ]
+    lines += [
+        f"| {task} | {100 * row['rate']:.1f}% | {row['attempts']} |" for task, row in table["per_task"].items()
+    ]
+    return "\n".join(lines)
+
+
+def format_task_table(table: dict) -> str:
+    """The single-task table as markdown: each task's success rate, then the mean over tasks."""
+    lines = ["| Task | Success | Episodes |", "|---|---|---|"]
+    lines += [
+        f"| {task} | {100 * row['rate']:.1f}% | {row['episodes']} |" for task, row in table["per_task"].items()
+    ]
+    lines.append(f"| mean over {table['n_tasks']} tasks | {100 * table['mean_rate']:.1f}% | |")
     return "\n".join(lines)
 
 
 def plot_table(table: dict, path: str | Path) -> None:
-    """A bar plot of SR(1..5) and, if present, the per-task success rates, written as PNG."""
+    """A PNG bar plot: SR(1..5) for a chain table, and the per-task success rates."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    per_task = table.get("per_task", {})
-    n_plots = 2 if per_task else 1
+    per_task = table["per_task"]
+    chains = "success_rates" in table
+    n_plots = 2 if chains else 1
     fig, axes = plt.subplots(
-        1, n_plots, figsize=(6 + 6 * (n_plots - 1), max(4.0, 0.22 * len(per_task))), squeeze=False
+        1, n_plots, figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))), squeeze=False
     )
-    ax = axes[0, 0]
-    ks = list(range(1, MAX_CHAIN_LENGTH + 1))
-    bars = ax.bar(ks, [100 * sr for sr in table["success_rates"]], color="tab:blue")
-    ax.bar_label(bars, fmt="%.1f")
-    ax.set(
-        xlabel="tasks completed in a row",
-        ylabel="success rate (%)",
-        ylim=(0, 105),
-        xticks=ks,
-        title=f"{table['n_chains']} chains, avg. len. {table['avg_len']:.2f}",
-    )
-    if per_task:
-        ax = axes[0, 1]
-        names = list(per_task)
-        ax.barh(names, [100 * per_task[n]["rate"] for n in names], color="tab:green")
-        ax.invert_yaxis()
-        ax.set(xlabel="success rate (%)", xlim=(0, 100), title="per task")
-        ax.tick_params(axis="y", labelsize=7)
+    if chains:
+        ax = axes[0, 0]
+        ks = list(range(1, MAX_CHAIN_LENGTH + 1))
+        bars = ax.bar(ks, [100 * sr for sr in table["success_rates"]], color="tab:blue")
+        ax.bar_label(bars, fmt="%.1f")
+        ax.set(
+            xlabel="tasks completed in a row",
+            ylabel="success rate (%)",
+            ylim=(0, 105),
+            xticks=ks,
+            title=f"{table['n_chains']} chains, avg. len. {table['avg_len']:.2f}",
+        )
+    ax = axes[0, -1]
+    names = list(per_task)
+    ax.barh(names, [100 * per_task[n]["rate"] for n in names], color="tab:green")
+    ax.invert_yaxis()
+    title = "per task" if chains else f"{table['n_tasks']} tasks, mean {100 * table['mean_rate']:.1f}%"
+    ax.set(xlabel="success rate (%)", xlim=(0, 100), title=title)
+    ax.tick_params(axis="y", labelsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="CALVIN's results table from lerobot-eval's eval_info.json")
+    parser = argparse.ArgumentParser(description="CALVIN's results tables from lerobot-eval's eval_info.json")
     parser.add_argument("eval_info", type=Path)
-    parser.add_argument("--suite", help="only this task group of eval_info's per_task")
     parser.add_argument(
-        "--calvin-chains",
-        action="store_true",
-        help="episode i ran chain i of CALVIN's evaluation chains; adds per-task success rates",
+        "--seed",
+        type=int,
+        default=DEFAULT_SEED,
+        help="the --seed lerobot-eval ran with (episode i ran chain (seed + i) %% 1000); default 1000",
     )
     parser.add_argument("--plot", type=Path, help="also write a bar plot PNG here")
     args = parser.parse_args(argv)
     eval_info = json.loads(args.eval_info.read_text())
-    chains = None
-    if args.calvin_chains:
-        from gym_calvin.sequences import get_sequences
-
-        chains = [tasks for _, tasks in get_sequences()]
-    table = calvin_table(eval_info, chains=chains, suite=args.suite)
-    print(format_table(table))
+    suites = {entry["task_group"] for entry in eval_info.get("per_task", [])}
+    if CHAIN_SUITE in suites:
+        table = calvin_table(eval_info, seed=args.seed)
+        print(format_table(table))
+    elif TASK_SUITE in suites:
+        table = task_suite_table(eval_info)
+        print(format_task_table(table))
+    else:
+        raise ValueError(
+            f"eval_info has no {CHAIN_SUITE!r} or {TASK_SUITE!r} per_task entries (suites present: {sorted(suites)}); "
+            "pass the eval_info.json of a lerobot-eval run with --env.type=calvin"
+        )
     if args.plot is not None:
         plot_table(table, args.plot)
         print(f"plot written to {args.plot}")

@@ -350,7 +350,8 @@ def test_env_config_features_and_parallel_envs():
     assert pixels.features_map["pixels/gripper"] == "observation.images.gripper"
 
     envs = CalvinEnvConfig(task="open_drawer", obs_type="state").create_envs(n_envs=2, use_async_envs=True)
-    vec = envs["calvin"][0]
+    assert list(envs) == ["calvin_tasks"] and list(envs["calvin_tasks"]) == [TASK_NAMES.index("open_drawer")]
+    vec = envs["calvin_tasks"][TASK_NAMES.index("open_drawer")]
     try:
         obs, _ = vec.reset(seed=[0, 1])
         assert obs["agent_pos"].shape == (2, 15) and obs["environment_state"].shape == (2, 24)

@@ -8,12 +8,15 @@ import pytest
 
 from gym_calvin.results import (
     calvin_table,
-    chain_lengths,
+    chain_records,
     format_table,
+    format_task_table,
     main,
     per_task_success,
     success_rates,
+    task_suite_table,
 )
+from gym_calvin.tasks import TASK_NAMES
 
 
 def eval_info(*groups: tuple[str, int, list[float]]) -> dict:
@@ -36,22 +39,24 @@ def eval_info(*groups: tuple[str, int, list[float]]) -> dict:
     }
 
 
-# Entries out of task_id order, as parallel evaluation can write them.
-INFO = eval_info(("calvin", 1, [5.0, 0.0]), ("calvin", 0, [2.0, 3.0]))
-CHAINS = [
+INFO = eval_info(("calvin", 0, [2.0, 3.0, 5.0, 0.0]))
+FOUR = [
     ("open_drawer", "turn_on_led", "lift_red_block_table", "place_in_drawer", "move_slider_left"),
     ("open_drawer", "turn_off_led", "lift_blue_block_table", "stack_block", "close_drawer"),
     ("turn_on_led", "open_drawer", "push_red_block_left", "lift_blue_block_slider", "place_in_slider"),
     ("open_drawer", "turn_on_led", "rotate_red_block_left", "move_slider_right", "lift_pink_block_table"),
 ]
+CHAINS = FOUR * 250  # 1000 chain indices; chain i has the names FOUR[i % 4]
 
 
-def test_chain_lengths_follow_task_id_order():
-    assert chain_lengths(INFO) == [2, 3, 5, 0]
+def test_episodes_map_to_chains_by_seed():
+    # Default seed 1000: episode i ran chain i; another seed shifts and wraps around 1000.
+    assert chain_records(INFO) == [(0, 2), (1, 3), (2, 5), (3, 0)]
+    assert chain_records(INFO, seed=1998) == [(998, 2), (999, 3), (0, 5), (1, 0)]
 
 
 def test_success_rates_and_average_length():
-    table = calvin_table(INFO)
+    table = calvin_table(INFO, chains=CHAINS)
     # lengths 2, 3, 5, 0: at least 1 -> 3 of 4, at least 3 -> 2 of 4, all five -> 1 of 4.
     assert table["success_rates"] == [0.75, 0.75, 0.5, 0.25, 0.25]
     assert table["avg_len"] == 2.5 and table["n_chains"] == 4
@@ -59,30 +64,39 @@ def test_success_rates_and_average_length():
 
 
 def test_per_task_rates_count_attempts_up_to_the_first_failure():
-    table = calvin_table(INFO, chains=CHAINS)
-    rates = table["per_task"]
+    rates = calvin_table(INFO, chains=CHAINS)["per_task"]
     # open_drawer: attempted in all four chains, failed only where it came first in the 0-length chain.
     assert rates["open_drawer"] == {"attempts": 4, "successes": 3, "rate": 0.75}
     # lift_red_block_table: reached by chain 0 (completed 2, so failed there as third task).
     assert rates["lift_red_block_table"] == {"attempts": 1, "successes": 0, "rate": 0.0}
     assert rates["turn_on_led"] == {"attempts": 2, "successes": 2, "rate": 1.0}  # chain 3 never got to it
     assert "move_slider_right" not in rates  # never reached
-    assert per_task_success([(CHAINS[2], 5)])["place_in_slider"]["rate"] == 1.0
+    assert per_task_success([(FOUR[2], 5)])["place_in_slider"]["rate"] == 1.0
 
 
-def test_suite_filter_and_bad_input():
-    mixed = eval_info(("calvin", 0, [4.0]), ("other", 0, [1.0, 1.0]))
-    assert calvin_table(mixed, suite="other")["avg_len"] == 1.0
-    with pytest.raises(ValueError, match="suites present: \\['calvin', 'other'\\]"):
-        chain_lengths(mixed, suite="missing")
+def test_per_task_rates_follow_the_seed():
+    # With seed 1001 the same four results belong to chains 1, 2, 3, 0.
+    rates = calvin_table(INFO, seed=1001, chains=CHAINS)["per_task"]
+    assert rates["turn_off_led"] == {"attempts": 1, "successes": 1, "rate": 1.0}  # chain 1 completed 2
+    assert rates["lift_blue_block_table"] == {"attempts": 1, "successes": 0, "rate": 0.0}
+    assert rates["lift_blue_block_slider"] == {"attempts": 1, "successes": 0, "rate": 0.0}  # chain 2 completed 3
+    assert calvin_table(INFO, chains=CHAINS)["per_task"]["lift_blue_block_slider"]["rate"] == 1.0  # it completed 5
+    assert rates["turn_on_led"] == {"attempts": 2, "successes": 2, "rate": 1.0}  # chains 2 and 3; 0 failed first
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="suites present: \\['other'\\]"):
+        chain_records(eval_info(("other", 0, [1.0])))
     with pytest.raises(ValueError, match="sum reward 2.5"):
-        chain_lengths(eval_info(("calvin", 0, [2.5])))
+        chain_records(eval_info(("calvin", 0, [2.5])))
     with pytest.raises(ValueError, match="sum reward 6.0"):
-        chain_lengths(eval_info(("calvin", 0, [6.0])))
+        chain_records(eval_info(("calvin", 0, [6.0])))
     with pytest.raises(ValueError, match="per_task"):
-        chain_lengths({"overall": {}})
-    with pytest.raises(ValueError, match="only 1 chains"):
-        calvin_table(INFO, chains=CHAINS[:1])
+        chain_records({"overall": {}})
+    with pytest.raises(ValueError, match="chain indices \\[1, 2, 3\\]"):
+        calvin_table(INFO, chains=FOUR[:1])
+    with pytest.raises(ValueError, match="task_id 34"):
+        task_suite_table(eval_info(("calvin_tasks", 34, [1.0])))
 
 
 def test_format_table_is_markdown_with_the_numbers():
@@ -93,11 +107,33 @@ def test_format_table_is_markdown_with_the_numbers():
     assert "| open_drawer | 75.0% | 4 |" in lines
 
 
-def test_cli_prints_the_table_and_writes_a_png(tmp_path, capsys):
+def tasks_info() -> dict:
+    """A single-task suite run: open_drawer 2 of 2, close_drawer 0 of 2, lift_red_block_table 1 of 2."""
+    ids = [TASK_NAMES.index(name) for name in ("open_drawer", "close_drawer", "lift_red_block_table")]
+    info = eval_info(*(("calvin_tasks", task_id, [0.0, 0.0]) for task_id in ids))
+    for entry, successes in zip(info["per_task"], ([True, True], [False, False], [False, True]), strict=True):
+        entry["metrics"]["successes"] = successes
+    return info
+
+
+def test_task_suite_table_names_tasks_by_id_and_averages_over_tasks():
+    table = task_suite_table(tasks_info())
+    assert table["per_task"]["open_drawer"] == {"episodes": 2, "successes": 2, "rate": 1.0}
+    assert table["per_task"]["close_drawer"]["rate"] == 0.0
+    assert table["per_task"]["lift_red_block_table"]["rate"] == 0.5
+    assert table["n_tasks"] == 3 and table["mean_rate"] == pytest.approx(0.5)
+    lines = format_task_table(table).splitlines()
+    assert "| open_drawer | 100.0% | 2 |" in lines and lines[-1] == "| mean over 3 tasks | 50.0% | |"
+
+
+def test_cli_prints_the_task_table_and_writes_a_png(tmp_path, capsys):
     path = tmp_path / "eval_info.json"
-    path.write_text(json.dumps(INFO))
-    plot = tmp_path / "sr.png"
+    path.write_text(json.dumps(tasks_info()))
+    plot = tmp_path / "tasks.png"
     main([str(path), "--plot", str(plot)])
     out = capsys.readouterr().out
-    assert "| 4 | 75.0% |" in out and str(plot) in out
+    assert "| close_drawer | 0.0% | 2 |" in out and str(plot) in out
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    path.write_text(json.dumps(eval_info(("other", 0, [1.0]))))
+    with pytest.raises(ValueError, match="'calvin' or 'calvin_tasks'"):
+        main([str(path)])

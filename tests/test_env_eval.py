@@ -1,0 +1,165 @@
+"""CALVIN's protocols inside lerobot-eval: chains by seed, the single-task suite, image goals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+from lerobot.scripts.lerobot_eval import rollout
+
+from gym_calvin import env as env_module
+from gym_calvin.env import LONG_HORIZON, CalvinEnv, chain_index
+from gym_calvin.env_config import CalvinEnvConfig, parse_tasks
+from gym_calvin.language import EVAL_SENTENCES
+from gym_calvin.results import calvin_table
+from gym_calvin.sequences import get_sequences
+from gym_calvin.tasks import TASK_NAMES
+
+STILL = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32)
+
+
+class RecordingPolicy(torch.nn.Module):
+    """Holds still and records the instructions and observation keys lerobot-eval's rollout gives it."""
+
+    def __init__(self):
+        super().__init__()
+        self.tasks: list[list[str]] = []
+        self.keys: set[str] = set()
+
+    def reset(self):
+        self.tasks.clear()
+
+    def select_action(self, observation: dict) -> torch.Tensor:
+        self.tasks.append(list(observation["task"]))
+        self.keys |= set(observation)
+        return torch.from_numpy(np.tile(STILL, (len(observation["task"]), 1)))
+
+
+def identity(x):
+    return x
+
+
+def run_rollout(vec, policy, seeds):
+    return rollout(vec, policy, identity, identity, identity, identity, seeds=seeds)
+
+
+def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins():
+    chains = get_sequences()
+    assert chain_index(1000) == 0 and chain_index(1042) == 42 and chain_index(7) == 7
+    env = CalvinEnv(task=LONG_HORIZON, obs_type="state")
+    try:
+        _, info = env.reset(seed=1003)
+        assert info["chain_index"] == 3 and info["tasks"] == chains[3][1]
+        _, info = env.reset(seed=1003, options={"chain_index": 9})
+        assert info["chain_index"] == 9
+        with pytest.raises(ValueError, match="chain_index must be in"):
+            env.reset(options={"chain_index": 1000})
+    finally:
+        env.close()
+
+
+def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch):
+    """Every subtask succeeds at once: the policy must see the chain's 5 sentences in order."""
+    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    chains = get_sequences()
+    envs = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state").create_envs(n_envs=2)
+    assert list(envs) == ["calvin"] and list(envs["calvin"]) == [0]
+    vec = envs["calvin"][0]
+    try:
+        policy = RecordingPolicy()
+        out = run_rollout(vec, policy, seeds=[1000, 1001])
+        assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
+        assert out["success"].any(dim=1).tolist() == [True, True]
+        for env_index in range(2):
+            seen = [step[env_index] for step in policy.tasks[:5]]
+            assert seen == [EVAL_SENTENCES[task] for task in chains[env_index][1]]
+    finally:
+        vec.close()
+    # The results table maps these episodes back to chains 0 and 1 by their seeds.
+    eval_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [5.0, 5.0]}}]}
+    table = calvin_table(eval_info, seed=1000)
+    assert table["avg_len"] == 5.0
+    assert set(table["per_task"]) == set(chains[0][1]) | set(chains[1][1])
+
+
+def test_all_tasks_suite_builds_one_env_per_task_with_its_instruction():
+    assert parse_tasks("all_tasks") == TASK_NAMES
+    assert parse_tasks(" open_drawer, close_drawer ") == ("open_drawer", "close_drawer")
+    for bad, message in (("open_drawer,fly", "bad names: \\['fly'\\]"), ("open_drawer,open_drawer", "twice")):
+        with pytest.raises(ValueError, match=message):
+            CalvinEnvConfig(task=bad)
+    config = CalvinEnvConfig(task="all_tasks", obs_type="state")
+    assert config.episode_length == 360
+    envs = config.create_envs(n_envs=1)
+    try:
+        assert list(envs) == ["calvin_tasks"]
+        assert sorted(envs["calvin_tasks"]) == list(range(len(TASK_NAMES)))
+        for task_id, vec in envs["calvin_tasks"].items():
+            assert vec.call("task") == (TASK_NAMES[task_id],)
+        # Two seeds give two valid start states of the task; the same seed the same one.
+        vec = envs["calvin_tasks"][TASK_NAMES.index("lift_red_block_table")]
+        first, _ = vec.reset(seed=[1000])
+        assert vec.call("task_description") == (EVAL_SENTENCES["lift_red_block_table"],)
+        again, _ = vec.reset(seed=[1000])
+        other, _ = vec.reset(seed=[1001])
+        np.testing.assert_array_equal(first["environment_state"], again["environment_state"])
+        assert not np.allclose(first["environment_state"], other["environment_state"])
+    finally:
+        for vec in envs["calvin_tasks"].values():
+            vec.close()
+
+
+def test_image_goal_shows_the_task_done_and_replaces_the_instruction():
+    config = CalvinEnvConfig(task="open_drawer", obs_type="pixels_static", goal_type="image")
+    assert config.features["pixels/goal"].shape == (200, 200, 3)
+    assert env_to_policy_features(config)["observation.images.goal"].shape == (3, 200, 200)
+    assert "pixels/goal" not in CalvinEnvConfig(task="open_drawer").features_map
+    vec = config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")]
+    try:
+        obs, info = vec.reset(seed=[1000])
+        static, goal = obs["pixels"]["static"][0], obs["pixels"]["goal"][0]
+        assert goal.shape == (200, 200, 3) and goal.dtype == np.uint8
+        assert info["goal_reached"].tolist() == [True]
+        assert vec.call("task_description") == ("",)
+        changed = np.abs(goal.astype(int) - static.astype(int)).sum(-1) > 30
+        assert changed.mean() > 0.05, "the goal shows the drawer open"
+        assert preprocess_observation(obs)["observation.images.goal"].shape == (1, 3, 200, 200)
+        # The goal stays fixed while the robot moves.
+        obs, *_ = vec.step(np.tile(STILL, (1, 1)))
+        np.testing.assert_array_equal(obs["pixels"]["goal"][0], goal)
+    finally:
+        vec.close()
+
+
+def test_chain_goal_image_switches_with_the_subtask(monkeypatch):
+    """Subtask switches show the next goal; the goals themselves come from a stub renderer here."""
+    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    env = CalvinEnv(task=LONG_HORIZON, obs_type="state", goal_type="image")
+    try:
+        rendered = []
+
+        def render(tasks, scene_obs, robot_obs, rng):
+            rendered.append((tuple(tasks), scene_obs.shape, robot_obs.shape))
+            return [np.full((200, 200, 3), k, dtype=np.uint8) for k in range(5)], [True, True, False, True, True]
+
+        monkeypatch.setattr(env._goal_renderer, "render", render)
+        obs, info = env.reset(seed=1000)
+        assert rendered == [(get_sequences()[0][1], (24,), (15,))]
+        assert obs["pixels"]["goal"][0, 0, 0] == 0 and info["goal_reached"]
+        goals, reached = [], []
+        for _ in range(4):
+            obs, _, _, _, info = env.step(STILL)
+            goals.append(int(obs["pixels"]["goal"][0, 0, 0]))
+            reached.append(info["goal_reached"])
+        assert goals == [1, 2, 3, 4] and reached == [True, False, True, True]
+        assert env.task_description == ""
+    finally:
+        env.close()
+
+
+def test_bad_goal_type_is_named():
+    with pytest.raises(ValueError, match="goal_type 'video'"):
+        CalvinEnvConfig(goal_type="video")
+    with pytest.raises(ValueError, match="goal_type 'video'"):
+        CalvinEnv(task="open_drawer", goal_type="video")
