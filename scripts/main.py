@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from generate_play_data import generate  # noqa: E402
 
-from gym_calvin.results import calvin_table, format_table, plot_table  # noqa: E402
+from gym_calvin.results import calvin_table, format_table, format_task_table, plot_table, task_suite_table  # noqa: E402
 
 BIN = Path(sys.executable).parent
 
@@ -40,7 +40,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
-    parser.add_argument("--task-episodes", type=int, default=5, help="episodes per single task (34 tasks)")
+    parser.add_argument("--task-episodes", type=int, default=5, help="episodes per task (34 tasks)")
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument("--seed", type=int, default=0)
     return parser.parse_args(argv)
@@ -55,7 +55,8 @@ def run(command: list[str], log: Path) -> None:
         raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
 
 
-def evaluate(args, checkpoint: Path, task: str, n_episodes: int, out: Path) -> dict:
+def evaluate(args, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language") -> dict:
+    """lerobot-eval with its default seed (1000), so episode i of the chains runs CALVIN's chain i."""
     if not (out / "eval_info.json").exists():
         obs_type = "pixels_agent_pos" if args.cameras else "state"
         run(
@@ -67,6 +68,7 @@ def evaluate(args, checkpoint: Path, task: str, n_episodes: int, out: Path) -> d
                 f"--env.task={task}",
                 f"--env.scene={args.scene}",
                 f"--env.obs_type={obs_type}",
+                f"--env.goal_type={goal_type}",
                 f"--eval.n_episodes={n_episodes}",
                 f"--eval.batch_size={args.eval_batch_size}",
                 f"--output_dir={out}",
@@ -118,15 +120,23 @@ def main(argv: list[str] | None = None) -> None:
 
     start = time.time()
     chains = calvin_table(evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains"))
-    tasks = calvin_table(evaluate(args, checkpoint, "all_tasks", args.task_episodes * 34, out / "eval_tasks"))
+    tasks = task_suite_table(evaluate(args, checkpoint, "all_tasks", args.task_episodes, out / "eval_tasks"))
+    sections = [
+        "## Long-horizon chains\n\n" + format_table(chains),
+        "## Single tasks, language goals\n\n" + format_task_table(tasks),
+    ]
+    if args.cameras:  # goal images need a camera policy
+        image_tasks = task_suite_table(
+            evaluate(args, checkpoint, "all_tasks", args.task_episodes, out / "eval_tasks_image", goal_type="image")
+        )
+        sections.append("## Single tasks, image goals\n\n" + format_task_table(image_tasks))
     timings["eval_s"] = time.time() - start
 
     report = "\n\n".join(
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
             f"dataset: {dataset} ({args.frames} frames), {args.steps} steps x batch {args.batch_size}",
-            "## Long-horizon chains\n\n" + format_table(chains),
-            "## Single tasks (language goals)\n\n" + format_table(tasks),
+            *sections,
             "timings (s): " + json.dumps({k: round(v) for k, v in timings.items()}),
         ]
     )
