@@ -195,8 +195,8 @@ class MDTConfig(PreTrainedConfig):
     # Which goals train the policy: "both" (MDT), "language_only" (only labelled frames, the paper's
     # ablation), "vision_only" (ignore language, the paper's "no language" ablation).
     goal_modalities: str = "both"
-    # Weight of the language-goal pass against the image-goal pass; 1.0 mirrors the code's
-    # 50/50 language/image sub-batches on the labelled samples.
+    # Weight of the language-goal pass's mean loss against the image-goal pass's; 1.0 mirrors the
+    # code's 50/50 language/image sub-batches at any label density.
     language_loss_weight: float = 1.0
 
     # Optimiser (mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer

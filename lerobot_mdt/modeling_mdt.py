@@ -378,9 +378,9 @@ class MDTPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Score matching with each sample's goal: a future frame (goal image or state) for every
-        sample and, on labelled samples, also the language goal. A labelled sample's two passes are
-        weighted 1 : language_loss_weight (1.0 mirrors the code's 50/50 language/image sub-batches),
-        and an InfoNCE aligns its goal-aware token under the two goals."""
+        sample and, on labelled samples, also the language goal; the two passes' mean losses are
+        weighted 1 : language_loss_weight (1.0 mirrors the code's 50/50 language/image sub-batches).
+        An InfoNCE aligns the labelled samples' goal-aware tokens under the two goals."""
         c = self.config
         actions = batch[ACTION]
         if not torch.isfinite(actions).all():
@@ -406,23 +406,27 @@ class MDTPolicy(PreTrainedPolicy):
         cameras, states = self._observation_inputs(batch, augment=True)
         obs_tokens = self.model.observation_tokens(cameras, states)
 
+        # Like the code's two sub-batches: the mean loss of the image-goal pass and the mean loss of
+        # the language pass are averaged 1 : language_loss_weight, whatever the label density.
+        # per_sample spreads that total over the samples so that its mean is the loss.
         per_sample = actions.new_zeros(actions.shape[0])
-        weights = torch.zeros_like(per_sample)
+        passes: list[tuple[float, Tensor, Tensor]] = []
         info = {"language_fraction": has_language.float().mean().item()}
         image_aware = language_aware = None
         if use_image_goal:
             goal = self.model.image_goal_token(self._image_goal_input(batch, augment=True))
             image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, valid)
-            per_sample, weights = per_sample + image_loss, weights + 1.0
+            passes.append((1.0, torch.arange(actions.shape[0], device=actions.device), image_loss))
             info["loss_image_goal"] = image_loss.mean().item()
         idx = has_language.nonzero(as_tuple=True)[0]
         if len(idx):
             goal = self.model.language_goal_token(self._text_embeddings(batch, idx))
             language_loss, language_aware = self._score_matching(goal, obs_tokens[idx], actions[idx], valid[idx])
-            per_sample = per_sample.index_add(0, idx, c.language_loss_weight * language_loss)
-            weights = weights.index_add(0, idx, torch.full_like(language_loss, c.language_loss_weight))
+            passes.append((c.language_loss_weight, idx, language_loss))
             info["loss_language_goal"] = language_loss.mean().item()
-        per_sample = per_sample / weights
+        total_weight = sum(weight for weight, _, _ in passes)
+        for weight, rows, losses in passes:
+            per_sample = per_sample.index_add(0, rows, losses * (weight / total_weight) * (len(per_sample) / len(rows)))
         info["loss_score_matching"] = per_sample.mean().item()
         loss = per_sample if reduction == "none" else per_sample.mean()
         if c.use_goal_alignment and image_aware is not None and language_aware is not None and len(idx) > 1:

@@ -222,3 +222,18 @@ def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
 def test_causal_cross_attention_flag_reaches_the_decoder():
     model: MDTModel = tiny_policy("cpu", causal_cross_attention=True)[0].model
     assert all(block.causal_cross_attention for block in model.decoder.blocks)
+
+
+@pytest.mark.parametrize("weight", [1.0, 3.0])
+def test_image_and_language_passes_are_averaged_like_the_code_sub_batches(weight):
+    policy, pre, _ = tiny_policy("cpu", language_loss_weight=weight, use_goal_alignment=False)
+    batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer"] + [""] * 7))
+    calls = iter([2.0, 5.0])  # image pass first (all 8 samples), then the language pass (1 sample)
+
+    def fixed_losses(goal_token, obs_tokens, actions, valid):
+        return torch.full((actions.shape[0],), next(calls)), None
+
+    policy._score_matching = fixed_losses
+    loss, info = policy.forward(batch)
+    assert loss.item() == pytest.approx((2.0 + weight * 5.0) / (1.0 + weight))
+    assert info["language_fraction"] == pytest.approx(1 / 8)

@@ -1,0 +1,106 @@
+"""Smoke test of scripts/benchmark.py at tiny sizes: output structure and in-run ratios (no timing assertions)."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "benchmark.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny models: threads only contend on a shared machine
+    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["benchmark_script"] = module
+    spec.loader.exec_module(module)
+    yield module
+    torch.set_num_threads(threads)
+
+
+def test_quick_run_writes_json_and_markdown_with_ratios(bench, tmp_path):
+    policies = ["mdt_code_mdt", "diffusion_ddim10", "multi_task_dit_ddim10"]
+    args = bench.parse_args(["--quick", "--repeats", "1", "--skip-env", "--quiet", "--output-dir", str(tmp_path), "--policies", *policies])
+    report = bench.run(args)
+
+    saved = json.loads((tmp_path / "benchmark.json").read_text())
+    assert saved["errors"] == {}
+    assert set(saved["inference"]) == set(policies)
+    for name in policies:
+        r = saved["inference"][name]
+        assert r["chunk_ms"] > 0 and r["action_ms"] > 0 and r["flops_per_chunk"] > 0
+        assert r["params"]["trainable"] > 0
+        assert 0 < r["fraction_of_matmul_peak"]
+        assert r["repeats"] >= 1 and r["queued_action_ms"] >= 0
+    assert saved["inference"]["mdt_code_mdt"]["denoising_steps"] == 10
+    assert saved["inference"]["diffusion_ddim10"]["denoising_steps"] == 10
+    assert saved["matmul"]["flops_per_s"] > 0
+    # Training is measured once per network (the ddim10 variants train the same network).
+    assert set(saved["training"]) == {"mdt_code_mdt"} and saved["training"]["mdt_code_mdt"]["samples_per_s"] > 0
+
+    reuse = saved["reuse"]["mdt_code_mdt"]
+    assert reuse["speedup_from_reuse"] == pytest.approx(reuse["chunk_without_reuse_ms"] / reuse["chunk_with_reuse_ms"])
+    assert reuse["chunk_over_single_forward"] == pytest.approx(
+        reuse["chunk_with_reuse_ms"] / (reuse["encode_once_ms"] + reuse["denoising_step_ms"])
+    )
+    assert reuse["flops_without_reuse"] > saved["inference"]["mdt_code_mdt"]["flops_per_chunk"]
+
+    ratios = saved["ratios"]
+    key = "multi_task_dit_ddim10/mdt_code_mdt_per_chunk"
+    assert ratios[key] == pytest.approx(saved["inference"]["multi_task_dit_ddim10"]["chunk_ms"] / saved["inference"]["mdt_code_mdt"]["chunk_ms"])
+    assert "diffusion_ddim10/mdt_code_mdt_per_action" in ratios
+    assert any("mdt_code_mdt: chunk <= 2x single forward" in k for k in saved["targets"])
+    assert [r["num_workers"] for r in saved["data_loading"]] == [0, 2]
+    assert saved["data_loading"][0]["shapes"]["action"][1:] == [10, 7]
+    assert "env" not in saved
+
+    table = (tmp_path / "benchmark.md").read_text()
+    assert "| mdt_code_mdt |" in table and "### Ratios" in table and report["ratios"] == ratios
+
+
+def test_mdt_without_reuse_samples_the_same_chunk(bench):
+    """The per-step recomputation variant is the same computation as the policy's reusing sampler."""
+    policy_bench = bench.POLICIES["mdt_code_mdt"](bench.QUICK, torch.device("cpu"))
+    with torch.no_grad():
+        torch.manual_seed(0)
+        reused = policy_bench.policy.predict_action_chunk(policy_bench.batch)
+        torch.manual_seed(0)
+        recomputed = bench.mdt_chunk_without_reuse(policy_bench.policy, policy_bench.batch)
+    torch.testing.assert_close(reused, recomputed, rtol=1e-4, atol=1e-4)
+
+
+def test_targets_and_markdown_from_a_report(bench):
+    report = {
+        "machine": {"cpu": "x", "cores": 2, "torch_threads": 2, "torch": "2", "device": "cpu", "load_average_start": "1"},
+        "command": "python scripts/benchmark.py",
+        "matmul": {"n": 8, "flops_per_s": 1e9},
+        "inference": {
+            name: {"chunk_ms": ms, "action_ms": ms / 10, "n_action_steps": 10, "chunk_size": 10, "denoising_steps": 10,
+                   "params": {"trainable": 1, "frozen": 0}, "flops_per_chunk": 1, "achieved_flops_per_s": 1, "fraction_of_matmul_peak": 0.5}
+            for name, ms in (("mdt_code_mdt", 10.0), ("multi_task_dit_default", 200.0), ("diffusion_default", 20.0))
+        },
+        "reuse": {},
+        "env": {"both_cameras": {"steps_per_s": 70.0, "reset_ms": 1.0}, "static_camera": {"steps_per_s": 90.0, "reset_ms": 1.0},
+                "state_only": {"steps_per_s": 300.0, "reset_ms": 1.0}, "parallel_both_cameras": [{"n_envs": 1, "env_steps_per_s": 60.0}]},
+    }
+    report["ratios"] = bench.compute_ratios(report)
+    assert report["ratios"]["multi_task_dit_default/mdt_code_mdt_per_chunk"] == pytest.approx(20.0)
+    report["targets"] = bench.targets(report)
+    t = report["targets"]
+    assert t["mdt_code_mdt: >=10x lower chunk latency than multi_task_dit (default)"]["reached"]
+    assert not t["mdt_code_mdt: >=3x lower chunk latency than diffusion (default)"]["reached"]
+    assert t["gym_calvin >= 60 steps/s, both cameras"]["reached"] and not t["gym_calvin >= 400 steps/s, state only"]["reached"]
+    assert "| state_only | 300.0 |" in bench.markdown(report)
+
+
+def test_env_section_runs_when_the_env_is_importable(bench):
+    if bench.env_available() is not None:
+        pytest.skip(f"gym_calvin env not usable here: {bench.env_available()}")
+    result = bench.measure_env_steps("state", steps=2, resets=1)
+    assert result["steps_per_s"] > 0 and result["reset_ms"] > 0
+    assert bench.load_env_benchmark() is None or callable(bench.load_env_benchmark())
