@@ -50,12 +50,17 @@ OPEN, CLOSE = 1.0, -1.0
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 FINGERTIP_BELOW_TCP = 0.018  # the finger pads end this far beyond the tool-centre point (robot.py)
-HAND_HALF_WIDTH = 0.115  # half the Panda hand's extent along the finger axis
-SPEED_RANGE = (0.006, 0.012)  # mean tool speed of a segment, m/step (the peak is 1.5x, below 0.02)
-CONTACT_SPEED_RANGE = (0.004, 0.008)  # while pushing, pulling or sliding something
-TURN_SPEED_RANGE = (0.03, 0.06)  # rad/step
-PAUSE_RANGE = (0, 6)  # steps, between phases
-GRIPPER_STEPS = (8, 13)  # steps to wait for the fingers to close or open
+# Tool x this far inside the cabinet opening: the hand misses the walls (measured). Grasping leans
+# in less far than placing, which lowers the held block from above.
+CABINET_GRASP_CLEARANCE = 0.085
+CABINET_PLACE_CLEARANCE = 0.115
+# Peak speeds of a move, kept under CALVIN's rel_actions limits of 0.02 m and 0.05 rad per step.
+SPEED_RANGE = (0.011, 0.018)  # tool speed in free space, m/step
+CONTACT_SPEED_RANGE = (0.005, 0.009)  # while pushing, pulling or sliding something
+TURN_SPEED_RANGE = (0.03, 0.045)  # rad/step
+RAMP_STEPS = (3, 6)  # a move speeds up and slows down over this many steps
+PAUSE_RANGE = (0, 3)  # steps, between phases
+GRIPPER_STEPS = (5, 8)  # steps to wait for the fingers to close or open (they take about 5)
 DRIFT_DECAY = 0.9  # free-space offset: AR(1) decay per step
 DRIFT_SIGMA = 0.0006  # and innovation, m
 APPROACH_HEIGHT = (0.05, 0.10)  # above an object before descending to it
@@ -63,8 +68,13 @@ SETTLE_TOLERANCE = 0.006  # a waypoint counts as reached within this distance
 SETTLE_MAX_STEPS = 15
 GRASP_TCP_ABOVE_CENTER = (0.0, 0.006)  # grasp point above the block centre
 LIFT_HEIGHT = {"table": (0.08, 0.14), "slider": (0.045, 0.06), "drawer": (0.13, 0.17)}
-CABINET_TILT = (0.95, 1.15)  # rad the tool leans into the sliding cabinet
+CABINET_GRASP_TILT = (0.88, 1.0)  # rad the tool leans into the cabinet to grasp (more: the forearm hits the desk)
+CABINET_PLACE_TILT = (0.95, 1.15)  # and to place a held block
 CABINET_BACK_OFF = 0.09  # tool y in front of a cabinet slot before reaching in
+CABINET_REACH = (0.09, 0.12)  # the last stretch into the cabinet, along the tool's heading
+CABINET_GRASP_SHORT = (0.012, 0.02)  # grasp this far in front of a shelf block's centre
+CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cabinet
+CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
 SWITCH_YAW = 0.0  # fingers close along the switch's axis
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
@@ -97,6 +107,14 @@ def rel_action(absolute: np.ndarray, robot_obs: np.ndarray) -> np.ndarray:
     turn = wrap_to_pi(absolute[3:6] - robot_obs[3:6])
     orientation = np.clip(turn, -REL_ORIENTATION_STEP, REL_ORIENTATION_STEP) / REL_ORIENTATION_STEP
     return np.r_[position, orientation, 1.0 if absolute[6] > 0 else -1.0]
+
+
+def speed_profile(steps: int, ramp: int) -> np.ndarray:
+    """Fractions of a move done after each of `steps` steps: the speed ramps up linearly over
+    `ramp` steps, holds, and ramps down over the last `ramp` (a trapezoid), ending at 1."""
+    i = np.arange(1, steps + 1)
+    speed = np.minimum(1.0, np.minimum(i, steps + 1 - i) / (ramp + 1))
+    return np.minimum(np.cumsum(speed) / speed.sum(), 1.0)
 
 
 def tool_rotation(yaw: float, tilt: float = 0.0) -> Rotation:
@@ -204,15 +222,14 @@ class PlayAgent:
         pos = np.asarray(pos, dtype=float)
         distance = np.linalg.norm(pos - start.pos)
         angle = (rotation * start.rotation.inv()).magnitude()
-        steps = max(
+        ramp = int(self.rng.integers(*RAMP_STEPS, endpoint=True))
+        steps = ramp + max(
             1,
             int(np.ceil(distance / self.rng.uniform(*speed_range))),
             int(np.ceil(angle / self.rng.uniform(*TURN_SPEED_RANGE))),
         )
         slerp = Slerp([0.0, 1.0], Rotation.concatenate([start.rotation, rotation]))
-        for i in range(1, steps + 1):
-            s = i / steps
-            s = s * s * (3 - 2 * s)  # smoothstep: start and stop gently
+        for s in speed_profile(steps, ramp):
             yield self._action(Waypoint(start.pos + s * (pos - start.pos), slerp(s), gripper), drift)
         if settle:
             for _ in range(SETTLE_MAX_STEPS):
@@ -306,24 +323,26 @@ class PlayAgent:
             return shelf_lo, door_lo
         return door_hi, shelf_hi
 
-    def _cabinet_x(self, x: float) -> float:
-        """The nearest tool x at which the hand fits the open part of the cabinet."""
+    def _cabinet_x(self, x: float, clearance: float) -> float:
+        """The nearest tool x at least `clearance` inside the open part of the cabinet."""
         lo, hi = self._cabinet_opening()
-        return float(np.clip(x, lo + HAND_HALF_WIDTH, max(lo + HAND_HALF_WIDTH, hi - HAND_HALF_WIDTH)))
+        return float(np.clip(x, lo + clearance, max(lo + clearance, hi - clearance)))
 
     def _grasp_in_cabinet(self, color: str) -> Iterator[np.ndarray]:
-        """Lean in from the front and close on a block on the shelf; closing centres the block."""
+        """Lean in straight from the front, fingers level along x, and close on the block's front
+        part (the hand stays clear of the cabinet walls); closing squares and centres the block."""
         block = self._block(color)
-        tilt = self.rng.uniform(*CABINET_TILT)
-        rotation = self._grasp_rotation(color, tilt=tilt)
-        x = self._cabinet_x(block.pos[0] + self.rng.normal(0.0, 0.003))
-        x = float(np.clip(x, block.pos[0] - 0.016, block.pos[0] + 0.016))
-        grasp = np.array([x, block.pos[1] + self.rng.normal(0.0, 0.004), block.pos[2] + self.rng.uniform(0.0, 0.006)])
-        front = grasp + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.01, 0.04))
+        turn = self.rng.normal(0.0, CABINET_TURN_SIGMA)
+        rotation = Rotation.from_euler("z", turn) * tool_rotation(PREFERRED_YAW, self.rng.uniform(*CABINET_GRASP_TILT))
+        heading = np.array([-np.sin(turn), np.cos(turn), 0.0])
+        grasp = block.pos - self.rng.uniform(*CABINET_GRASP_SHORT) * heading
+        x = self._cabinet_x(grasp[0] + self.rng.normal(0.0, 0.002), CABINET_GRASP_CLEARANCE)
+        grasp[0] = np.clip(x, block.pos[0] - 0.016, block.pos[0] + 0.016)
+        grasp[2] = block.pos[2] + self.rng.uniform(*CABINET_GRASP_ABOVE)
+        front = grasp - self.rng.uniform(*CABINET_REACH) * heading + (0.0, 0.0, self.rng.uniform(0.01, 0.03))
         # Lean over while high and in front of the cabinet, so the arm sweeps nothing on the desk.
-        yield from self._move(front + (0.0, -0.04, self.rng.uniform(0.08, 0.12)), rotation, OPEN, settle=False)
+        yield from self._move(front + (0.0, -0.03, self.rng.uniform(0.06, 0.1)), rotation, OPEN, settle=False)
         yield from self._move(front)
-        yield from self._pause()
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
 
@@ -487,11 +506,11 @@ class PlayAgent:
         if color is None:
             return
         lo, hi = self._cabinet_opening()
-        x = self._cabinet_x(self.rng.uniform(lo, hi))
+        x = self._cabinet_x(self.rng.uniform(lo, hi), CABINET_PLACE_CLEARANCE)
         y = 0.09 + self.rng.normal(0.0, 0.008)
         z = assets.SHELF_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.008, 0.015)
         offset = self._held_offset(color)
-        tilt = self.rng.uniform(*CABINET_TILT)
+        tilt = self.rng.uniform(*CABINET_PLACE_TILT)
         rotation = tool_rotation(tool_yaw(self._cmd.rotation), tilt)
         target = np.array([x, y, z]) - offset
         front = target + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.02, 0.05))
@@ -573,11 +592,8 @@ class PlayAgent:
 
 
 def settle(env: CalvinEnv) -> dict:
-    """One step that holds the robot still; returns its observation.
-
-    A state set by `reset` has no contacts until the first physics step, and the lift, push and
-    place oracles need the start state's contacts, so a reset is followed by this step.
-    """
+    """One step that holds the robot still; returns its observation. (Contacts are valid right
+    after `reset`, so the play loop and `success_rates` start from the reset's observation.)"""
     hold = np.zeros(7, dtype=np.float32)
     hold[6] = env.robot_obs()[14]
     observation, *_ = env.step(hold)
@@ -625,8 +641,7 @@ def success_rates(tasks=TASK_NAMES, trials: int = 20, scene: str = "D", seed: in
             agent = PlayAgent(env, np.random.default_rng([seed, t]))
             successes = 0
             for trial in range(trials):
-                env.reset(seed=seed * 100_003 + t * 1009 + trial)
-                observation = settle(env)
+                observation, _ = env.reset(seed=seed * 100_003 + t * 1009 + trial)
                 successes += perform(env, agent, task, observation).done_at is not None
             rates[task] = successes / trials
         finally:
@@ -671,8 +686,8 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
     try:
         starts = initial_states()
         symbolic = starts[int(rng.integers(len(starts)))]
-        env.reset(seed=int(rng.integers(2**31)), options={"scene_obs": initial_scene_obs(symbolic, scene, rng)})
-        observation = settle(env)
+        options = {"scene_obs": initial_scene_obs(symbolic, scene, rng)}
+        observation, _ = env.reset(seed=int(rng.integers(2**31)), options=options)
         agent = PlayAgent(env, rng)
         columns: dict[str, list] = {STATE: [], ENVIRONMENT_STATE: [], ACTION: [], ABSOLUTE_ACTION: []}
         if cameras:

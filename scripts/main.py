@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -43,14 +44,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--task-episodes", type=int, default=5, help="episodes per task (34 tasks)")
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="lerobot-train data-loading workers")
+    # On 2 cores one torch thread beside one loader process is several times faster than two
+    # threads competing with the loader (measured: 0.15 s against 1.5-9 s per step).
+    parser.add_argument("--torch-threads", type=int, default=1, help="OMP_NUM_THREADS for training; 0: torch's default")
     return parser.parse_args(argv)
 
 
-def run(command: list[str], log: Path) -> None:
-    """Run a command, teeing its output to a log file; fail loudly with the log's tail."""
+def run(command: list[str], log: Path, threads: int | None = None) -> None:
+    """Run a command with its output in a log file; fail loudly with the log's tail."""
     print("$", " ".join(command), flush=True)
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads)) if threads else None
     with log.open("w") as f:
-        process = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT)
+        process = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT, env=env)
     if process.returncode != 0:
         raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
 
@@ -109,12 +115,13 @@ def main(argv: list[str] | None = None) -> None:
                 f"--batch_size={args.batch_size}",
                 f"--save_freq={min(args.steps, 2000)}",
                 "--log_freq=200",
-                "--num_workers=0",
+                f"--num_workers={args.workers}",
                 f"--seed={args.seed}",
                 f"--output_dir={train_dir.absolute()}",
                 "--wandb.enable=false",
             ],
             out / f"{train_dir.name}.log",
+            threads=args.torch_threads,
         )
     timings["train_s"] = time.time() - start
 

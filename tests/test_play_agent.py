@@ -8,7 +8,6 @@ from gym_calvin.play_agent import (
     PlayAgent,
     perform,
     rel_action,
-    settle,
     success_rates,
     window_probability,
 )
@@ -43,9 +42,8 @@ def test_agent_solves_a_sample_of_tasks_under_their_oracles():
 def test_recorded_rel_actions_replay_the_trajectory():
     env = CalvinEnv(scene="D", task="lift_blue_block_table", obs_type="state")
     try:
-        env.reset(seed=5)
+        observation, _ = env.reset(seed=5)
         start_scene, start_robot = env.scene_obs(), env.robot_obs()
-        observation = settle(env)
         actions, tcp = [], []
 
         def record(obs, action, absolute):
@@ -58,7 +56,6 @@ def test_recorded_rel_actions_replay_the_trajectory():
         assert result.done_at is not None
         # Replaying the rel_actions from the same start reproduces the tool path.
         env.reset(options={"scene_obs": start_scene, "robot_obs": start_robot})
-        settle(env)
         replayed = []
         for action in actions:
             replayed.append(env.robot_obs()[:3])
