@@ -41,7 +41,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
-    parser.add_argument("--task-episodes", type=int, default=5, help="episodes per task (34 tasks)")
+    parser.add_argument("--task-episodes", type=int, default=2, help="episodes per task (34 tasks)")
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="lerobot-train data-loading workers")
