@@ -65,6 +65,11 @@ def module_name(key: str) -> str:
     return key.rsplit(".", 1)[-1]
 
 
+def static_camera_key(camera_keys: list[str]) -> str | None:
+    """The camera whose frames serve as goal images: the one named "static", else the first."""
+    return next((k for k in camera_keys if "static" in k), camera_keys[0] if camera_keys else None)
+
+
 def goal_key(feature_key: str) -> str:
     """Where the goal version of a state feature travels ('observation.state' -> 'observation.goal.state')."""
     return GOAL_PREFIX + module_name(feature_key)
@@ -104,9 +109,8 @@ class MDTModel(nn.Module):
         super().__init__()
         d = config.hidden_dim
         self.config = config
-        self.static_camera = next((module_name(k) for k in camera_dims if "static" in k), None)
-        if self.static_camera is None and camera_dims:
-            self.static_camera = module_name(next(iter(camera_dims)))
+        static_key = static_camera_key(list(camera_dims))
+        self.static_camera = None if static_key is None else module_name(static_key)
 
         self.camera_tokens = nn.ModuleDict()
         n_obs_tokens = 0
@@ -269,7 +273,7 @@ class MDTPolicy(PreTrainedPolicy):
     def _play_goals(self, dataset_meta) -> PlayGoals:
         image_key = None
         if self.config.goal_image_encoder != "state":
-            image_key = next((k for k in self.camera_keys if "static" in k), self.camera_keys[0])
+            image_key = static_camera_key(self.camera_keys)
         c = self.config
         return PlayGoals(
             dataset_meta,
@@ -516,12 +520,11 @@ class MDTPolicy(PreTrainedPolicy):
                 mean, std = getattr(self, f"goal_mean_{name}"), getattr(self, f"goal_std_{name}")
                 parts.append((batch[goal_key(key)] - mean) / std.clamp_min(1e-6))
             return torch.cat(parts, dim=-1)
-        static_key = next((k for k in self.camera_keys if "static" in k), self.camera_keys[0] if self.camera_keys else None)
         goal = batch[GOAL_IMAGE]
         if self.goal_image_tower is not None:
             with torch.no_grad():
                 return self.goal_image_tower(goal)
-        return self._prepare_image(goal, static_key, augment)
+        return self._prepare_image(goal, static_camera_key(self.camera_keys), augment)
 
     def _text_embeddings(self, batch: dict, rows: Tensor) -> Tensor:
         """Frozen text embeddings of the given rows, cached per sentence (the tower never changes)."""
