@@ -32,6 +32,7 @@ _PAPER = dict(
     sigma_embedding_mult=1,
     transformer_weight_decay=1e-3,
     alignment_projection_dim=128,
+    optimizer_lr=1e-4,
 )
 _CODE = dict(
     n_encoder_layers=4,
@@ -41,6 +42,7 @@ _CODE = dict(
     goal_projection="mlp",
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
+    optimizer_lr=1e-4,
 )
 # Ours: small enough to train on a 2-core CPU, offline all-MiniLM-L6-v2 for language.
 _CPU = dict(
@@ -54,6 +56,8 @@ _CPU = dict(
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
     alignment_projection_dim=128,
+    # Ours, measured: after 1,250 steps x 64 on 60k frames of play, loss 0.44 at 1e-3 against 0.59 at 1e-4.
+    optimizer_lr=1e-3,
 )
 PRESETS: dict[str, dict[str, object]] = {
     # Paper, Table 3, trained and tested on CALVIN D: 86.2M trainable parameters.
@@ -200,8 +204,8 @@ class MDTConfig(PreTrainedConfig):
     language_loss_weight: float = 1.0
 
     # Optimiser (mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer
-    # in the paper, 0.05 in the code, 1e-6 for the rest; warm-up then cosine).
-    optimizer_lr: float = 1e-4
+    # in the paper, 0.05 in the code, 1e-6 for the rest; warm-up then cosine). lr: preset.
+    optimizer_lr: float | None = None
     optimizer_betas: tuple[float, float] = (0.9, 0.9)
     optimizer_eps: float = 1e-8
     transformer_weight_decay: float | None = None

@@ -34,10 +34,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
     parser.add_argument("--scene", default="D")
-    parser.add_argument("--frames", type=int, default=60_000, help="play-data frames to generate")
+    parser.add_argument("--frames", type=int, default=150_000, help="play-data frames to generate")
     parser.add_argument("--cameras", action="store_true", help="record and train on both cameras")
     parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
-    parser.add_argument("--steps", type=int, default=8_000, help="lerobot-train steps")
+    parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
@@ -45,6 +45,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="lerobot-train data-loading workers")
+    parser.add_argument("--data-workers", type=int, default=os.cpu_count() or 1, help="processes generating play data")
     # On 2 cores one torch thread beside one loader process is several times faster than two
     # threads competing with the loader (measured: 0.15 s against 1.5-9 s per step).
     parser.add_argument("--torch-threads", type=int, default=1, help="OMP_NUM_THREADS for training; 0: torch's default")
@@ -95,7 +96,10 @@ def main(argv: list[str] | None = None) -> None:
 
     start = time.time()
     if not dataset.exists():
-        generate(dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras, seed=args.seed)
+        generate(
+            dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras,
+            seed=args.seed, workers=args.data_workers,
+        )
     timings["generate_s"] = time.time() - start
 
     start = time.time()
