@@ -76,6 +76,7 @@ CABINET_GRASP_SHORT = (0.012, 0.02)  # grasp this far in front of a shelf block'
 CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cabinet
 CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
+PUSH_IN_TILT = (0.3, 0.45)  # and while pushing a block off the desk's front edge into the drawer
 SWITCH_YAW = 0.0  # fingers close along the switch's axis
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
 FINGER_HALF_THICKNESS = 0.012  # closed fingers, half their extent along the finger axis
@@ -582,8 +583,9 @@ class PlayAgent:
             block = self._block(color)
             half = self._half_extent(color, float(block.euler[2]))
         z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
-        start = np.array([block.pos[0] + self.rng.normal(0.0, 0.006), block.pos[1] + half[1] + 0.03, z])
-        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
+        start = np.array([block.pos[0] + self.rng.normal(0.0, 0.003), block.pos[1] + half[1] + 0.03, z])
+        # Leaning forward keeps the hand off the sliding door's handle behind the block.
+        rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2), self.rng.uniform(*PUSH_IN_TILT))
         yield from self._move(start + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
         yield from self._move(start, drift=False)
         edge = -assets.DESK_HALF_Y - self.rng.uniform(0.02, 0.04)
@@ -672,6 +674,17 @@ def applicable_tasks(symbolic: dict) -> list[str]:
     return [task for task in TASK_NAMES if next_state(symbolic, task) is not None]
 
 
+def play_tasks(symbolic: dict) -> list[str]:
+    """The applicable tasks the play loop chooses from: all but placing a block in the cabinet's
+    open side when a block already sits there (CALVIN's initial states never have two blocks on
+    one side, and the hand cannot fit between two of them to lift either one again)."""
+    tasks = applicable_tasks(symbolic)
+    side = f"slider_{symbolic['slider']}"
+    if any(symbolic[f"{color}_block"] == side for color in BLOCK_COLORS):
+        tasks = [task for task in tasks if task != "place_in_slider"]
+    return tasks
+
+
 def window_probability(labelled_fraction: float, num_frames: int, num_completed: int) -> float:
     """The chance that a completed task gets a window, so that windows/frame is `labelled_fraction`."""
     if num_completed == 0:
@@ -704,7 +717,7 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
 
         completed = []
         while len(columns[ACTION]) < length:
-            tasks = applicable_tasks(symbolic_state(env.scene_state(), scene))
+            tasks = play_tasks(symbolic_state(env.scene_state(), scene))
             if not tasks:
                 break
             task = tasks[int(rng.integers(len(tasks)))]

@@ -41,7 +41,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
-    parser.add_argument("--task-episodes", type=int, default=2, help="episodes per task (34 tasks)")
+    parser.add_argument("--task-episodes", type=int, default=2, help="episodes per task in the single-task suite")
+    parser.add_argument(
+        "--suite", default="all_tasks", help="single-task suite: all_tasks (the 34) or a comma-separated list of tasks"
+    )
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="lerobot-train data-loading workers")
@@ -131,14 +134,14 @@ def main(argv: list[str] | None = None) -> None:
 
     start = time.time()
     chains = calvin_table(evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains"))
-    tasks = task_suite_table(evaluate(args, checkpoint, "all_tasks", args.task_episodes, out / "eval_tasks"))
+    tasks = task_suite_table(evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks"))
     sections = [
         "## Long-horizon chains\n\n" + format_table(chains),
         "## Single tasks, language goals\n\n" + format_task_table(tasks),
     ]
     if args.cameras:  # goal images need a camera policy
         image_tasks = task_suite_table(
-            evaluate(args, checkpoint, "all_tasks", args.task_episodes, out / "eval_tasks_image", goal_type="image")
+            evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", goal_type="image")
         )
         sections.append("## Single tasks, image goals\n\n" + format_task_table(image_tasks))
     timings["eval_s"] = time.time() - start

@@ -6,7 +6,9 @@ import pytest
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play_agent import (
     PlayAgent,
+    applicable_tasks,
     perform,
+    play_tasks,
     rel_action,
     success_rates,
     window_probability,
@@ -27,6 +29,16 @@ def test_window_probability_matches_the_windows_per_frame():
     assert window_probability(0.01, 1000, 20) == pytest.approx(0.5)
     assert window_probability(0.01, 1000, 5) == 1.0  # too few completions: label them all
     assert window_probability(0.01, 1000, 0) == 0.0
+
+
+def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
+    holding = {"led": 0, "lightbulb": 0, "slider": "left", "drawer": "closed", "grasped": 1,
+               "red_block": "grasped", "blue_block": "table", "pink_block": "slider_right"}
+    assert "place_in_slider" in play_tasks(holding)  # the open (left) side is empty
+    crowded = {**holding, "pink_block": "slider_left"}
+    assert "place_in_slider" in applicable_tasks(crowded)
+    assert "place_in_slider" not in play_tasks(crowded)
+    assert set(play_tasks(crowded)) == set(applicable_tasks(crowded)) - {"place_in_slider"}
 
 
 # A sample of task families: joints, lights, blocks on the table, in the cabinet and in the gripper.
