@@ -73,6 +73,8 @@ CABINET_PLACE_TILT = (0.95, 1.15)  # and to place a held block
 CABINET_BACK_OFF = 0.09  # tool y in front of a cabinet slot before reaching in
 CABINET_REACH = (0.09, 0.12)  # the last stretch into the cabinet, along the tool's heading
 CABINET_GRASP_SHORT = (0.012, 0.02)  # grasp this far in front of a shelf block's centre
+CABINET_GRASP_SIDE = 0.016  # and at most this far beside it along x, clear of the walls
+UNCOVER_MARGIN = (0.01, 0.04)  # slide the door this much further than the hand needs
 CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cabinet
 CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
@@ -305,6 +307,7 @@ class PlayAgent:
 
     def _lift(self, color: str, surface: str) -> Iterator[np.ndarray]:
         if surface == "slider":
+            yield from self._uncover(color)
             yield from self._grasp_in_cabinet(color)
             up = self._cmd.pos + (0.0, 0.0, self.rng.uniform(*LIFT_HEIGHT[surface]))
             yield from self._move(up, drift=False, speed_range=CONTACT_SPEED_RANGE)
@@ -316,18 +319,39 @@ class PlayAgent:
         up = self._cmd.pos + (*self.rng.normal(0.0, 0.01, 2), self.rng.uniform(*LIFT_HEIGHT[surface]))
         yield from self._move(up, speed_range=CONTACT_SPEED_RANGE)
 
-    def _cabinet_opening(self) -> tuple[float, float]:
-        """The x-span of the cabinet that the sliding door leaves open."""
+    def _cabinet_opening(self, near: float | None = None) -> tuple[float, float]:
+        """The x-span of the cabinet that the sliding door leaves open: on the side of the door
+        that x `near` lies on, or the wider side."""
         shelf_lo, shelf_hi = self.layout.shelf_x
         door_lo, door_hi = np.asarray(self.layout.door_x) - self.env.scene_state().slider
-        if door_lo - shelf_lo > shelf_hi - door_hi:
-            return shelf_lo, door_lo
-        return door_hi, shelf_hi
+        if near is None:
+            left = door_lo - shelf_lo > shelf_hi - door_hi
+        else:
+            left = near < (door_lo + door_hi) / 2
+        return (shelf_lo, door_lo) if left else (door_hi, shelf_hi)
 
-    def _cabinet_x(self, x: float, clearance: float) -> float:
+    def _cabinet_x(self, x: float, clearance: float, near: float | None = None) -> float:
         """The nearest tool x at least `clearance` inside the open part of the cabinet."""
-        lo, hi = self._cabinet_opening()
+        lo, hi = self._cabinet_opening(near)
         return float(np.clip(x, lo + clearance, max(lo + clearance, hi - clearance)))
+
+    def _uncover(self, color: str) -> Iterator[np.ndarray]:
+        """Slide the door further off a shelf block that it half hides (CALVIN counts the block
+        as reachable once the door is past its threshold), as far as the hand needs."""
+        x = float(self._block(color).pos[0])
+        slack = CABINET_GRASP_CLEARANCE - CABINET_GRASP_SIDE
+        door_lo, door_hi = self.layout.door_x
+        # The door spans door_x - slider: the hand reaches the block left of the door while
+        # slider <= left_max, right of it while slider >= right_min.
+        left_max, right_min = door_lo - slack - x, door_hi + slack - x
+        slider = self.env.scene_state().slider
+        if slider <= left_max or slider >= right_min:
+            return
+        if x < (door_lo + door_hi) / 2 - slider:
+            target = left_max - self.rng.uniform(*UNCOVER_MARGIN)
+        else:
+            target = right_min + self.rng.uniform(*UNCOVER_MARGIN)
+        yield from self._slide_door_to(float(np.clip(target, 0.005, self.layout.slide_upper - 0.005)))
 
     def _grasp_in_cabinet(self, color: str) -> Iterator[np.ndarray]:
         """Lean in straight from the front, fingers level along x, and close on the block's front
@@ -337,8 +361,8 @@ class PlayAgent:
         rotation = Rotation.from_euler("z", turn) * tool_rotation(PREFERRED_YAW, self.rng.uniform(*CABINET_GRASP_TILT))
         heading = np.array([-np.sin(turn), np.cos(turn), 0.0])
         grasp = block.pos - self.rng.uniform(*CABINET_GRASP_SHORT) * heading
-        x = self._cabinet_x(grasp[0] + self.rng.normal(0.0, 0.002), CABINET_GRASP_CLEARANCE)
-        grasp[0] = np.clip(x, block.pos[0] - 0.016, block.pos[0] + 0.016)
+        x = self._cabinet_x(grasp[0] + self.rng.normal(0.0, 0.002), CABINET_GRASP_CLEARANCE, near=block.pos[0])
+        grasp[0] = np.clip(x, block.pos[0] - CABINET_GRASP_SIDE, block.pos[0] + CABINET_GRASP_SIDE)
         grasp[2] = block.pos[2] + self.rng.uniform(*CABINET_GRASP_ABOVE)
         front = grasp - self.rng.uniform(*CABINET_REACH) * heading + (0.0, 0.0, self.rng.uniform(0.01, 0.03))
         # Lean over while high and in front of the cabinet, so the arm sweeps nothing on the desk.
@@ -384,15 +408,18 @@ class PlayAgent:
         yield from self._retreat_up()
 
     def _move_slider(self, direction: str) -> Iterator[np.ndarray]:
-        """Push the door handle sideways with the closed fingers, the tool leaning forward so that
-        the hand stays clear of the door."""
-        handle, size = self._part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
         slider = self.env.scene_state().slider
-        upper = self.layout.slide_upper
         if direction == "left":
-            target = min(upper - 0.005, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
+            target = min(self.layout.slide_upper - 0.005, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
         else:
             target = max(0.005, slider - self.rng.uniform(*SLIDER_TARGET_MOVE))
+        yield from self._slide_door_to(target)
+
+    def _slide_door_to(self, target: float) -> Iterator[np.ndarray]:
+        """Push the door handle sideways with the closed fingers until the joint is at `target`,
+        the tool leaning forward so that the hand stays clear of the door."""
+        handle, size = self._part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
+        slider = self.env.scene_state().slider
         # The door moves toward -x as the joint grows (assets: axis (-1, 0, 0)).
         dx = slider - target
         side = -np.sign(dx)
