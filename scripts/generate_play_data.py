@@ -74,7 +74,7 @@ def generate(
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
         with PlayDatasetWriter(output_root, repo_id, cameras=cameras, overwrite=overwrite) as writer:
-            done = 0
+            done = frames = completions = 0
             while done < target:
                 # One round of episodes; episodes cut short by a stuck scene make another round.
                 if num_frames is not None:
@@ -91,6 +91,8 @@ def generate(
                     for i in range(episode.num_frames):
                         writer.add_frame({key: values[i] for key, values in episode.frames.items()})
                     writer.save_episode(windows=episode.windows)
+                    frames += episode.num_frames
+                    completions += sum(end < episode.num_frames for end, _ in episode.completed)
                     step = episode.num_frames if num_frames is not None else 1
                     done += step
                     bar.update(step)
@@ -99,7 +101,20 @@ def generate(
         if pool is not None:
             pool.terminate()
         bar.close()
+    if progress:
+        print(density_report(frames, writer.num_windows, completions, labelled_fraction))
     return Path(output_root)
+
+
+def density_report(frames: int, windows: int, completions: int, labelled_fraction: float) -> str:
+    """What was labelled against what was asked (when the agent completes too few tasks, all are labelled)."""
+    report = (
+        f"{frames} frames, {completions} completed tasks, {windows} language windows: "
+        f"{windows / frames:.4f} per frame (asked {labelled_fraction:.4f})"
+    )
+    if completions and windows == completions:
+        report += "; every completed task is labelled"
+    return report
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -53,7 +53,7 @@ def check_language(root: Path, dataset: LeRobotDataset) -> int:
     return len(windows)
 
 
-def test_state_only_run_writes_a_valid_dataset(script, tmp_path):
+def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
     root = tmp_path / "play"
     script.main([
         "--output-root", str(root), "--repo-id", "test/play", "--num-frames", "500",
@@ -71,7 +71,11 @@ def test_state_only_run_writes_a_valid_dataset(script, tmp_path):
     assert np.all(np.abs(actions) <= 1.0) and set(np.unique(actions[:, 6])) <= {-1.0, 1.0}
     assert np.abs(actions[:, :3]).max() > 0.5, "the robot moves"
     # labelled fraction 1.0 asks for more windows than completed tasks: every completion is labelled.
-    assert check_language(root, dataset) >= 2
+    windows = check_language(root, dataset)
+    assert windows >= 2
+    assert f"500 frames, {windows} completed tasks, {windows} language windows" in capsys.readouterr().out
+    assert "every completed task is labelled" in script.density_report(500, windows, windows, 1.0)
+    assert "every completed" not in script.density_report(1000, 3, 12, 0.003)
     # The same seed gives the same data; an existing dataset needs --overwrite.
     with pytest.raises(SystemExit):
         script.main(["--output-root", str(root), "--repo-id", "test/play", "--num-episodes", "1", "--state-only"])
