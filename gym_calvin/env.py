@@ -27,7 +27,7 @@ from gymnasium import spaces
 
 from gym_calvin import sequences
 from gym_calvin.assets import SCENES
-from gym_calvin.language import EVAL_SENTENCES
+from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.robot import PandaRobot
 from gym_calvin.scene import CONTROL_HZ, SCENE_OBS_DIM, SUBSTEPS, PhysicsClient, TabletopScene, to_rgb_order
 from gym_calvin.state import SceneState
@@ -41,7 +41,7 @@ ACTION_DIM = 7
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
 ACTION_MODES = ("relative", "absolute")
 RENDERERS = ("tiny", "egl")
-GOAL_TYPES = ("language", "image")
+GOAL_TYPES = ("language", "train_language", "image")
 
 # calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
 STATIC_CAMERA = {
@@ -88,7 +88,9 @@ class CalvinEnv(gym.Env):
     reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
     `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
     and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
-    goal_type: "language" (the instruction is `task_description`) or "image" (a goal image in
+    goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence),
+    "train_language" (our first training paraphrase of the task instead: a policy that does better
+    with it fails on language generalisation rather than control) or "image" (a goal image in
     `obs["pixels"]["goal"]`, a new one when a chain's subtask switches; `info["goal_reached"]` is
     False where the play agent did not reach the goal and the image shows where it got to).
     """
@@ -230,11 +232,15 @@ class CalvinEnv(gym.Env):
 
     @property
     def task_description(self) -> str:
-        """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy);
-        "" with image goals."""
+        """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy),
+        our first training paraphrase of it with goal_type "train_language", "" with image goals."""
         if not self._subtasks:
             raise RuntimeError("Call reset() before reading task_description")
-        return "" if self.goal_type == "image" else EVAL_SENTENCES[self.current_subtask]
+        if self.goal_type == "image":
+            return ""
+        if self.goal_type == "train_language":
+            return TRAIN_SENTENCES[self.current_subtask][0]
+        return EVAL_SENTENCES[self.current_subtask]
 
     def _subtask_index(self) -> int:
         return min(self._completed, len(self._subtasks) - 1)

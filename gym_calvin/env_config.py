@@ -71,7 +71,8 @@ def max_episode_steps(task: str) -> int:
 @dataclass
 class CalvinEnvConfig(EnvConfig):
     """CALVIN tabletop: `task` is "long_horizon" (CALVIN's 5-task chains), "all_tasks" or a
-    comma-separated list of single tasks; `goal_type` "language" or "image"."""
+    comma-separated list of single tasks; `goal_type` "language" (CALVIN's evaluation sentences),
+    "train_language" (our training paraphrases) or "image"."""
 
     task: str = LONG_HORIZON
     goal_type: str = "language"

@@ -9,7 +9,7 @@ from gym_calvin import assets
 from gym_calvin import env as env_module
 from gym_calvin.env import LONG_HORIZON, SUBTASK_MAX_STEPS, CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
-from gym_calvin.language import EVAL_SENTENCES
+from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.scene import from_rgb_order, to_rgb_order
 from gym_calvin.sequences import block_order, get_sequences
 from gym_calvin.state import BLOCK_COLORS, BUTTON, DESK, ROBOT, SHELF, SWITCH
@@ -247,6 +247,21 @@ def test_seeded_resets_and_steps_are_deterministic():
     finally:
         for env in envs:
             env.close()
+
+
+def test_train_language_goals_give_our_paraphrase_instead_of_the_evaluation_sentence():
+    env = CalvinEnv(task="rotate_red_block_left", obs_type="state", goal_type="train_language")
+    try:
+        env.reset(seed=0)
+        assert env.task_description == TRAIN_SENTENCES["rotate_red_block_left"][0]
+        assert env.task_description != EVAL_SENTENCES["rotate_red_block_left"]
+    finally:
+        env.close()
+    config = CalvinEnvConfig(task="open_drawer", obs_type="state", goal_type="train_language")
+    assert config.gym_kwargs["goal_type"] == "train_language"
+    assert "pixels/goal" not in config.features
+    with pytest.raises(ValueError, match="goal_type"):
+        CalvinEnvConfig(goal_type="sentences")
 
 
 def test_gym_ids_are_registered_with_time_limits():
