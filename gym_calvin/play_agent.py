@@ -687,7 +687,7 @@ class PlayEpisode:
 
     frames: dict[str, np.ndarray]
     windows: list[LanguageWindow]
-    completed: list[tuple[int, str]] = field(default_factory=list)  # (frame shown done, task)
+    completed: list[tuple[int, str]] = field(default_factory=list)  # (frame shown done, task), inside the episode
 
     @property
     def num_frames(self) -> int:
@@ -758,10 +758,11 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
     finally:
         env.close()
     num_frames = len(frames[ACTION])
+    completed = [(end, task) for end, task in completed if end < num_frames]
     p = window_probability(labelled_fraction, num_frames, len(completed))
     windows = []
     for end, task in completed:
-        if end < num_frames and rng.random() < p:
+        if rng.random() < p:
             sentences = TRAIN_SENTENCES[task]
             sentence = sentences[int(rng.integers(len(sentences)))]
             windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))

@@ -92,7 +92,7 @@ def generate(
                         writer.add_frame({key: values[i] for key, values in episode.frames.items()})
                     writer.save_episode(windows=episode.windows)
                     frames += episode.num_frames
-                    completions += sum(end < episode.num_frames for end, _ in episode.completed)
+                    completions += len(episode.completed)
                     step = episode.num_frames if num_frames is not None else 1
                     done += step
                     bar.update(step)
