@@ -1,27 +1,14 @@
 """scripts/eval_checkpoints.py (checkpoint discovery, curve plot) and
 scripts/language_separability.py (evaluation sentences against our paraphrases, offline MiniLM)."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
+from script_loader import load_script
 
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
-
-def load(name: str):
-    sys.path.insert(0, str(SCRIPTS))  # eval_checkpoints imports main.py beside it
-    spec = importlib.util.spec_from_file_location(f"{name}_script", SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
-    curve_script = load("eval_checkpoints")
+    curve_script = load_script("eval_checkpoints")
     for name in ("10000", "2000", "last", "4000"):
         (tmp_path / "checkpoints" / name / "pretrained_model").mkdir(parents=True)
     (tmp_path / "checkpoints" / "6000").mkdir()  # no pretrained_model: not a checkpoint
@@ -36,11 +23,11 @@ def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
 def test_checkpoints_of_an_empty_run_is_a_clear_error(tmp_path):
     (tmp_path / "checkpoints").mkdir()
     with pytest.raises(SystemExit, match="no checkpoints"):
-        load("eval_checkpoints").checkpoints(tmp_path)
+        load_script("eval_checkpoints").checkpoints(tmp_path)
 
 
 def test_language_separability_compares_each_evaluation_sentence_with_the_paraphrases():
-    rows = load("language_separability").separability()
+    rows = load_script("language_separability").separability()
     assert [row["task"] for row in rows] == list(TRAIN_SENTENCES)
     assert set(TRAIN_SENTENCES) == set(EVAL_SENTENCES)
     for row in rows:

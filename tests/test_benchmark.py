@@ -1,25 +1,17 @@
 """Smoke test of scripts/benchmark.py at tiny sizes: output structure and in-run ratios (no timing assertions)."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "benchmark.py"
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny models: threads only contend on a shared machine
-    spec = importlib.util.spec_from_file_location("benchmark_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["benchmark_script"] = module
-    spec.loader.exec_module(module)
-    yield module
+    yield load_script("benchmark")
     torch.set_num_threads(threads)
 
 

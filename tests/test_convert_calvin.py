@@ -1,12 +1,11 @@
 """scripts/convert_calvin.py on a small split written in CALVIN's exact on-disk format."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
+from script_loader import load_script
 
 from gym_calvin.dataset import (
     ABSOLUTE_ACTION,
@@ -22,7 +21,6 @@ from gym_calvin.dataset import (
 from gym_calvin.sequences import block_order
 from gym_calvin.state import BLOCK_COLORS
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "convert_calvin.py"
 REPO_ID = "test/calvin"
 COLOR_CODE = {"red": 100.0, "blue": 200.0, "pink": 300.0}  # marks which block a pose belongs to
 # Stored unsorted like a hand-edited file; gaps between the segments as in CALVIN.
@@ -40,15 +38,7 @@ WINDOWS = [
 IMAGE_TOLERANCE = 3 / 255  # mean absolute error allowed after H.264 at CRF 18
 
 
-def load_converter():
-    spec = importlib.util.spec_from_file_location("convert_calvin", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-convert_calvin = load_converter()
+convert_calvin = load_script("convert_calvin")
 
 
 def calvin_image(frame_id: int, height: int, width: int) -> np.ndarray:

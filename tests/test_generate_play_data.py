@@ -1,12 +1,11 @@
 """scripts/generate_play_data.py: short state-only and camera runs load as LeRobot datasets."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
+from script_loader import load_script
 
 from gym_calvin.dataset import (
     ABSOLUTE_ACTION,
@@ -20,16 +19,10 @@ from gym_calvin.dataset import (
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.play_agent import WINDOW_LENGTH
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "generate_play_data.py"
-
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("generate_play_data", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script("generate_play_data")
 
 
 def check_language(root: Path, dataset: LeRobotDataset) -> int:
