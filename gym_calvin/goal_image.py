@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from gym_calvin.env import CalvinEnv
-from gym_calvin.play_agent import MAX_TASK_STEPS, PlayAgent, rel_action, settle
-from gym_calvin.tasks import TASK_NAMES, is_task_done
+from gym_calvin.play_agent import PlayAgent, perform, settle
+from gym_calvin.tasks import TASK_NAMES
 
 GOAL_ATTEMPTS = 3  # agent runs (fresh random motions) before a goal counts as not reached
 
@@ -60,17 +60,11 @@ class GoalRenderer:
 
     def _perform(self, agent: PlayAgent, task: str) -> tuple[np.ndarray, bool]:
         """Run the agent's whole motion for `task`; the image at the oracle's first firing (or the end)."""
-        start = self._env.scene_state()
-        goal = None
-        for step, absolute in enumerate(agent.motion(task)):
-            if step >= MAX_TASK_STEPS:
-                break
-            self._env.step(rel_action(absolute, self._env.robot_obs()).astype(np.float32))
-            if goal is None and is_task_done(task, start, self._env.scene_state()):
-                goal = self._env.render_static()
-        if goal is None:
+        goals = []
+        perform(self._env, agent, task, observation=None, on_done=lambda: goals.append(self._env.render_static()))
+        if not goals:
             return self._env.render_static(), False
-        return goal, True
+        return goals[0], True
 
     def close(self) -> None:
         self._env.close()

@@ -637,12 +637,18 @@ class TaskResult:
 
 
 def perform(
-    env: CalvinEnv, agent: PlayAgent, task: str, observation: dict, on_step: Callable | None = None
+    env: CalvinEnv,
+    agent: PlayAgent,
+    task: str,
+    observation: dict | None,
+    on_step: Callable | None = None,
+    on_done: Callable | None = None,
 ) -> TaskResult:
     """Run the agent's motion for `task` in `env` from `observation` (the env's current one).
 
     `on_step(observation, rel_action, absolute_action)` is called before each step with the
     observation the action was chosen in; the rel_action is exactly what the env executes.
+    `on_done()` is called once, right after the step at which the task's oracle first fires.
     """
     start = env.scene_state()
     done_at = None
@@ -656,6 +662,8 @@ def perform(
         observation, *_ = env.step(action.astype(np.float32))
         if done_at is None and is_task_done(task, start, env.scene_state()):
             done_at = steps
+            if on_done is not None:
+                on_done()
         steps += 1
     return TaskResult(done_at, steps, observation)
 
