@@ -696,6 +696,7 @@ class PlayEpisode:
     frames: dict[str, np.ndarray]
     windows: list[LanguageWindow]
     completed: list[tuple[int, str]] = field(default_factory=list)  # (frame shown done, task), inside the episode
+    attempts: list[tuple[str, bool]] = field(default_factory=list)  # (task, whether its oracle fired), in order
 
     @property
     def num_frames(self) -> int:
@@ -750,7 +751,7 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
                 columns[STATIC_IMAGE].append(obs["pixels"]["static"])
                 columns[GRIPPER_IMAGE].append(obs["pixels"]["gripper"])
 
-        completed = []
+        completed, attempts = [], []
         while len(columns[ACTION]) < length:
             tasks = play_tasks(symbolic_state(env.scene_state(), scene))
             if not tasks:
@@ -759,6 +760,7 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
             first = len(columns[ACTION])
             result = perform(env, agent, task, observation, on_step=record)
             observation = result.observation
+            attempts.append((task, result.done_at is not None))
             # The observation after the completing step is the first that shows the task done.
             if result.done_at is not None and first + result.done_at + 1 < length:
                 completed.append((first + result.done_at + 1, task))
@@ -774,7 +776,7 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
             sentences = TRAIN_SENTENCES[task]
             sentence = sentences[int(rng.integers(len(sentences)))]
             windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))
-    return PlayEpisode(frames, windows, completed)
+    return PlayEpisode(frames, windows, completed, attempts)
 
 
 def play_episode_job(job: tuple) -> PlayEpisode:
@@ -782,9 +784,38 @@ def play_episode_job(job: tuple) -> PlayEpisode:
     return play_episode(*job)
 
 
+def play_statistics(scene: str = "D", episodes: int = 40, length: int = 800, seed: int = 0) -> dict:
+    """The agent in play rather than from fresh start states: per task, attempts and the fraction whose
+    oracle fired (a task starts wherever the last one left the scene), and completions per 100 frames,
+    which bound the language windows per frame."""
+    tally: dict[str, list[int]] = {}
+    frames = completions = 0
+    for episode_seed in tqdm(range(seed, seed + episodes), desc="play episodes"):
+        episode = play_episode(scene, length, episode_seed, cameras=False, labelled_fraction=0.0)
+        frames += episode.num_frames
+        completions += len(episode.completed)
+        for task, done in episode.attempts:
+            counts = tally.setdefault(task, [0, 0])
+            counts[0] += 1
+            counts[1] += done
+    per_task = {task: {"attempts": n, "rate": k / n} for task, (n, k) in sorted(tally.items())}
+    attempts = sum(row["attempts"] for row in per_task.values())
+    return {
+        "frames": frames,
+        "completions_per_100_frames": 100 * completions / frames,
+        "attempts": attempts,
+        "success": sum(k for _, k in tally.values()) / attempts,
+        "per_task": per_task,
+    }
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Success rate of the scripted play agent on each CALVIN task.")
     parser.add_argument("--trials", type=int, default=20, help="random start states per task")
+    parser.add_argument(
+        "--play-episodes", type=int, default=0,
+        help="instead: success in N state-only play episodes of 800 frames, and completions per 100 frames",
+    )
     parser.add_argument("--scene", choices=sequences.SCENES, default="D")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="*", default=list(TASK_NAMES), help="a subset of the 34 tasks")
@@ -794,6 +825,14 @@ def main(argv=None) -> None:
     for task in args.tasks:
         if task not in TASK_NAMES:
             parser.error(f"unknown task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+    if args.play_episodes:
+        stats = play_statistics(args.scene, args.play_episodes, seed=args.seed)
+        width = max(map(len, stats["per_task"]))
+        for task, row in stats["per_task"].items():
+            print(f"{task:<{width}}  {row['rate']:6.1%} of {row['attempts']}")
+        print(f"{stats['attempts']} attempts, {stats['success']:.1%} succeed; {stats['frames']} frames, "
+              f"{stats['completions_per_100_frames']:.2f} completions per 100 frames")
+        return
     rates = success_rates(args.tasks, args.trials, args.scene, args.seed)
     width = max(map(len, rates))
     for task, rate in rates.items():

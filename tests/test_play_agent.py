@@ -8,6 +8,8 @@ from gym_calvin.play_agent import (
     PlayAgent,
     applicable_tasks,
     perform,
+    play_episode,
+    play_statistics,
     play_tasks,
     rel_action,
     success_rates,
@@ -39,6 +41,19 @@ def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
     assert "place_in_slider" in applicable_tasks(crowded)
     assert "place_in_slider" not in play_tasks(crowded)
     assert set(play_tasks(crowded)) == set(applicable_tasks(crowded)) - {"place_in_slider"}
+
+
+def test_play_statistics_count_every_attempt_of_the_play_episodes():
+    episode = play_episode("D", 300, 5, cameras=False, labelled_fraction=0.0)
+    assert episode.attempts and not episode.windows
+    assert sum(done for _, done in episode.attempts) >= len(episode.completed)
+    stats = play_statistics("D", episodes=1, length=300, seed=5)
+    assert stats["frames"] == episode.num_frames
+    assert stats["attempts"] == len(episode.attempts)
+    assert stats["completions_per_100_frames"] == pytest.approx(100 * len(episode.completed) / episode.num_frames)
+    for task, row in stats["per_task"].items():
+        tries = [done for name, done in episode.attempts if name == task]
+        assert row == {"attempts": len(tries), "rate": sum(tries) / len(tries)}
 
 
 # A sample of task families: joints, lights, blocks on the table, in the cabinet and in the gripper.
