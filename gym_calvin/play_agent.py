@@ -8,7 +8,10 @@ added in free space, so that one task yields many different trajectories, as hum
 
 It drives `CalvinEnv` in relative mode: at each step the planned absolute tool pose `a` becomes
 CALVIN's relative action (`rel_action`), which is what the env executes and what play data
-records, next to `a` itself as the absolute action.
+records, next to `a` itself as the absolute action. The env integrates relative actions into its
+IK target, so a hand that is blocked (by a block under the fingers, a joint limit) would wind the
+target ever further away until the arm folds into a pose it cannot leave; `bounded_step` keeps the
+target within a few centimetres of the hand, as an operator lets go of a blocked motion.
 
     python -m gym_calvin.play_agent --trials 20   # per-task success rates under the oracles
 """
@@ -87,6 +90,10 @@ PUSH_DISTANCE = (0.13, 0.16)
 ROTATE_ANGLE = (np.radians(80), np.radians(115))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
+# How far the env's IK target may lead the measured tool (per axis). Free moves lead by under
+# 0.02 m and 0.035 rad in 90% of steps (measured); a blocked hand used to wind up by over 1 m.
+MAX_TARGET_LEAD = 0.03  # m
+MAX_TARGET_TURN_LEAD = 0.2  # rad
 
 # CALVIN task_D_D training split: 5,124 language windows over 512,077 frames.
 CALVIN_D_WINDOWS = 5124
@@ -110,6 +117,26 @@ def rel_action(absolute: np.ndarray, robot_obs: np.ndarray) -> np.ndarray:
     turn = wrap_to_pi(absolute[3:6] - robot_obs[3:6])
     orientation = np.clip(turn, -REL_ORIENTATION_STEP, REL_ORIENTATION_STEP) / REL_ORIENTATION_STEP
     return np.r_[position, orientation, 1.0 if absolute[6] > 0 else -1.0]
+
+
+def bounded_step(absolute: np.ndarray, robot_obs: np.ndarray, target_pos: np.ndarray,
+                 target_euler: np.ndarray) -> np.ndarray:
+    """`absolute` moved, where needed, so that its relative action leaves the env's IK target
+    (`target_pos`, `target_euler`, which the action is added to) within `MAX_TARGET_LEAD` and
+    `MAX_TARGET_TURN_LEAD` of the measured tool pose; otherwise `absolute` itself."""
+    absolute = np.asarray(absolute, dtype=np.float64)
+    tcp, euler = robot_obs[:3], robot_obs[3:6]
+    step = np.clip(absolute[:3] - tcp, -REL_POSITION_STEP, REL_POSITION_STEP)
+    lead = target_pos - tcp
+    bounded = np.clip(step, -MAX_TARGET_LEAD - lead, MAX_TARGET_LEAD - lead)
+    turn = np.clip(wrap_to_pi(absolute[3:6] - euler), -REL_ORIENTATION_STEP, REL_ORIENTATION_STEP)
+    turn_lead = wrap_to_pi(target_euler - euler)
+    bounded_turn = np.clip(turn, -MAX_TARGET_TURN_LEAD - turn_lead, MAX_TARGET_TURN_LEAD - turn_lead)
+    if np.array_equal(bounded, step) and np.array_equal(bounded_turn, turn):
+        return absolute
+    bounded = np.clip(bounded, -REL_POSITION_STEP, REL_POSITION_STEP)
+    bounded_turn = np.clip(bounded_turn, -REL_ORIENTATION_STEP, REL_ORIENTATION_STEP)
+    return np.r_[tcp + bounded, wrap_to_pi(euler + bounded_turn), absolute[6]]
 
 
 def speed_profile(steps: int, ramp: int) -> np.ndarray:
@@ -426,7 +453,7 @@ class PlayAgent:
         rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.15), self.rng.uniform(*SLIDER_PUSH_TILT))
         contact = np.array([
             handle[0] + side * (size[0] / 2 + FINGER_HALF_THICKNESS + self.rng.uniform(0.005, 0.015)),
-            handle[1] + self.rng.normal(0.0, 0.003),
+            handle[1] - self.rng.uniform(0.003, 0.008),  # short of the door: pressing it jams the slide
             handle[2] + self.rng.uniform(-0.03, 0.0),
         ])
         yield from self._move(contact + (0.0, -0.06, self.rng.uniform(0.0, 0.04)), rotation, CLOSE)
@@ -656,7 +683,9 @@ def perform(
     for absolute in agent.motion(task):
         if steps >= MAX_TASK_STEPS:
             break
-        action = rel_action(absolute, env.robot_obs())
+        robot_obs = env.robot_obs()
+        absolute = bounded_step(absolute, robot_obs, env.robot.target_pos, env.robot.target_euler)
+        action = rel_action(absolute, robot_obs)
         if on_step is not None:
             on_step(observation, action, absolute)
         observation, *_ = env.step(action.astype(np.float32))
@@ -711,9 +740,16 @@ def applicable_tasks(symbolic: dict) -> list[str]:
 
 
 def play_tasks(symbolic: dict) -> list[str]:
-    """The applicable tasks the play loop chooses from: all but placing a block in the cabinet's
-    open side when a block already sits there (CALVIN's initial states never have two blocks on
-    one side, and the hand cannot fit between two of them to lift either one again)."""
+    """The applicable tasks the play loop chooses from: all but those after which no task would be
+    left (lifting the last free block while the drawer is closed and the open cabinet side is
+    taken, for instance: CALVIN has no task that puts a held block back on the table)."""
+    return [task for task in _open_tasks(symbolic) if _open_tasks(next_state(symbolic, task))]
+
+
+def _open_tasks(symbolic: dict) -> list[str]:
+    """The applicable tasks but placing a block in the cabinet's open side when a block already
+    sits there (CALVIN's initial states never have two blocks on one side, and the hand cannot
+    fit between two of them to lift either one again)."""
     tasks = applicable_tasks(symbolic)
     side = f"slider_{symbolic['slider']}"
     if any(symbolic[f"{color}_block"] == side for color in BLOCK_COLORS):

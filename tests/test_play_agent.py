@@ -43,6 +43,17 @@ def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
     assert set(play_tasks(crowded)) == set(applicable_tasks(crowded)) - {"place_in_slider"}
 
 
+def test_play_never_lifts_a_block_it_could_not_put_anywhere():
+    # Drawer closed, the open (right) cabinet side taken, no other block on the table: a lifted pink
+    # block could be neither placed nor stacked, and CALVIN has no task that puts it back down.
+    cornered = {"led": 0, "lightbulb": 1, "slider": "right", "drawer": "closed", "grasped": 0,
+                "red_block": "slider_left", "blue_block": "slider_right", "pink_block": "table"}
+    assert "lift_pink_block_table" in applicable_tasks(cornered)
+    assert "lift_pink_block_table" not in play_tasks(cornered)
+    assert "rotate_pink_block_left" in play_tasks(cornered)
+    assert play_tasks({**cornered, "drawer": "open"}).count("lift_pink_block_table") == 1
+
+
 def test_play_statistics_count_every_attempt_of_the_play_episodes():
     episode = play_episode("D", 300, 5, cameras=False, labelled_fraction=0.0)
     assert episode.attempts and not episode.windows
