@@ -89,6 +89,11 @@ PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
 PUSH_DISTANCE = (0.13, 0.16)
 ROTATE_ANGLE = (np.radians(80), np.radians(115))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
+# Table blocks right of this x are out of the arm's reach for pushes: the fingers cannot get behind
+# them (push_red_block_left from x = 0.34 / 0.37 / 0.40 succeeded 7 / 2 / 0 times of 8, measured).
+REACH_X = 0.345
+PUSH_CLEARANCE = 0.01  # pushed blocks stop this far short of another block or the button
+PUSH_MIN_ROOM = 0.11  # a push needs this much room: CALVIN's 0.1 m and a margin
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
 # How far the env's IK target may lead the measured tool (per axis). Free moves lead by under
 # 0.02 m and 0.035 rad in 90% of steps (measured); a blocked hand used to wind up by over 1 m.
@@ -424,12 +429,44 @@ class PlayAgent:
         yield from self._pause()
         yield from self._move(start + (dx, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
 
+    def push_room(self, color: str, direction: str) -> float:
+        """How far a table block can be pushed along x before it nears the desk's edge, the end of
+        the arm's reach, another block or the button; 0 for a block already out of reach."""
+        state = self.env.scene_state()
+        block = state.blocks[color]
+        half = self._half_extent(color, float(block.euler[2]))
+        sign = 1.0 if direction == "right" else -1.0
+        if block.pos[0] > REACH_X:
+            return 0.0
+        end = min(assets.DESK_HALF_X - DESK_MARGIN - half[0], REACH_X) if sign > 0 else (
+            -assets.DESK_HALF_X + DESK_MARGIN + half[0])
+        room = sign * (end - block.pos[0])
+        button = assets.BUTTON_FOOTPRINT / 2
+        obstacles = [(np.asarray(self.layout.button_xy), np.array([button, button]))]
+        obstacles += [
+            (other.pos[:2], self._half_extent(c, float(other.euler[2])))
+            for c, other in state.blocks.items()
+            if c != color and abs(other.pos[2] - block.pos[2]) < sequences.BLOCK_HEIGHT
+        ]
+        for center, extent in obstacles:
+            ahead = sign * (center[0] - block.pos[0])
+            if ahead > 0 and abs(center[1] - block.pos[1]) < half[1] + extent[1] + PUSH_CLEARANCE:
+                room = min(room, ahead - half[0] - extent[0] - PUSH_CLEARANCE)
+        return float(room)
+
+    def feasible(self, task: str) -> bool:
+        """Whether the agent can do `task` in the scene as it is (the symbolic state allows more:
+        a block with another one right beside it cannot be pushed towards it, for instance)."""
+        words = task.split("_")
+        if words[0] == "push" and words[1] in BLOCK_COLORS:
+            return self.push_room(words[1], words[3]) >= PUSH_MIN_ROOM
+        return True
+
     def _push_block(self, color: str, direction: str) -> Iterator[np.ndarray]:
         block = self._block(color)
         half = self._half_extent(color, float(block.euler[2]))
         sign = 1.0 if direction == "right" else -1.0
-        room = assets.DESK_HALF_X - DESK_MARGIN - half[0] - sign * block.pos[0]
-        distance = min(self.rng.uniform(*PUSH_DISTANCE), max(room, 0.0))
+        distance = min(self.rng.uniform(*PUSH_DISTANCE), max(self.push_room(color, direction), 0.0))
         yield from self._push_x(color, sign * (distance + half[0] + 0.03 - 0.012))
         yield from self._move(self._cmd.pos - (sign * 0.02, 0.0, 0.0), drift=False, settle=False)
         yield from self._retreat_up()
@@ -523,7 +560,12 @@ class PlayAgent:
         normal = np.array([0.0, az, -ay])
         depth = self.rng.uniform(*SWITCH_GRIP_DEPTH)
         grasp = switch + (depth - FINGERTIP_BELOW_TCP) * normal + (self.rng.normal(0.0, 0.002), 0.0, 0.0)
-        yield from self._move(grasp - 0.06 * normal + (0.0, 0.0, self.rng.uniform(0.0, 0.03)), rotation, OPEN)
+        pregrasp = grasp - 0.06 * normal + (0.0, 0.0, self.rng.uniform(0.0, 0.03))
+        # Cross to the switch's x in front of it first: the straight line from the left half of
+        # the desk runs the fingers into the cabinet's right end.
+        via = np.array([pregrasp[0], min(self._cmd.pos[1], pregrasp[1] - 0.04), max(self._cmd.pos[2], pregrasp[2])])
+        yield from self._move(via, rotation, OPEN, settle=False)
+        yield from self._move(pregrasp)
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
         moved = grasp + (target - q) * np.asarray(assets.SWITCH_AXIS)
@@ -765,7 +807,8 @@ def window_probability(labelled_fraction: float, num_frames: int, num_completed:
 
 
 def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction: float) -> PlayEpisode:
-    """Record one play episode of at most `length` frames (fewer if no task applies any more)."""
+    """Record one play episode of at most `length` frames: the task attempts that fit whole (fewer
+    if no task applies any more), or the first `length` frames if not even one fits."""
     rng = np.random.default_rng(seed)
     env = CalvinEnv(scene=scene, task=_PLAY_ENV_TASK, obs_type="pixels_agent_pos" if cameras else "state")
     try:
@@ -787,9 +830,9 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
                 columns[STATIC_IMAGE].append(obs["pixels"]["static"])
                 columns[GRIPPER_IMAGE].append(obs["pixels"]["gripper"])
 
-        completed, attempts = [], []
+        completed, attempts, ends = [], [], []  # ends: the frame after each attempt
         while len(columns[ACTION]) < length:
-            tasks = play_tasks(symbolic_state(env.scene_state(), scene))
+            tasks = [task for task in play_tasks(symbolic_state(env.scene_state(), scene)) if agent.feasible(task)]
             if not tasks:
                 break
             task = tasks[int(rng.integers(len(tasks)))]
@@ -797,13 +840,16 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
             result = perform(env, agent, task, observation, on_step=record)
             observation = result.observation
             attempts.append((task, result.done_at is not None))
+            ends.append(len(columns[ACTION]))
             # The observation after the completing step is the first that shows the task done.
-            if result.done_at is not None and first + result.done_at + 1 < length:
+            if result.done_at is not None:
                 completed.append((first + result.done_at + 1, task))
-        frames = {key: np.stack(values[:length]) for key, values in columns.items()}
+        whole = sum(end <= length for end in ends)
+        num_frames = ends[whole - 1] if whole else min(length, len(columns[ACTION]))
+        attempts = attempts[:whole] if whole else attempts
+        frames = {key: np.stack(values[:num_frames]) for key, values in columns.items()}
     finally:
         env.close()
-    num_frames = len(frames[ACTION])
     completed = [(end, task) for end, task in completed if end < num_frames]
     p = window_probability(labelled_fraction, num_frames, len(completed))
     windows = []

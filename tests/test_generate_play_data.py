@@ -54,12 +54,13 @@ def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
     ])
     dataset = LeRobotDataset("test/play", root=root)
     assert dataset.fps == 30
-    assert dataset.num_frames == 500 and dataset.num_episodes == 2
+    # Episodes end after their last whole task attempt, so 500 frames take more than two of 250.
+    assert dataset.num_frames == 500 and dataset.num_episodes >= 2
     assert set(dataset.meta.features) >= {STATE, ENVIRONMENT_STATE, ACTION, ABSOLUTE_ACTION}
     assert STATIC_IMAGE not in dataset.meta.features and GRIPPER_IMAGE not in dataset.meta.features
-    for episode in range(2):
+    for episode in range(dataset.num_episodes):
         meta = dataset.meta.episodes[episode]
-        assert meta["dataset_to_index"] - meta["dataset_from_index"] == 250
+        assert 0 < meta["dataset_to_index"] - meta["dataset_from_index"] <= 250
     actions = np.stack(dataset.hf_dataset[ACTION])
     assert np.all(np.abs(actions) <= 1.0) and set(np.unique(actions[:, 6])) <= {-1.0, 1.0}
     assert np.abs(actions[:, :3]).max() > 0.5, "the robot moves"

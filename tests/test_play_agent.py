@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from gym_calvin.dataset import ACTION
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play_agent import (
     PlayAgent,
@@ -52,6 +53,20 @@ def test_play_never_lifts_a_block_it_could_not_put_anywhere():
     assert "lift_pink_block_table" not in play_tasks(cornered)
     assert "rotate_pink_block_left" in play_tasks(cornered)
     assert play_tasks({**cornered, "drawer": "open"}).count("lift_pink_block_table") == 1
+
+
+def test_play_episode_ends_after_its_last_whole_task_attempt():
+    short = play_episode("D", 300, 7, cameras=False, labelled_fraction=0.0)
+    longer = play_episode("D", 3000, 7, cameras=False, labelled_fraction=0.0)
+    assert 0 < short.num_frames <= 300
+    # The same seed plays the same attempts: the short episode is the longer one cut between two
+    # attempts, before the one that would have run past 300 frames.
+    assert short.attempts == longer.attempts[: len(short.attempts)]
+    assert len(longer.attempts) > len(short.attempts)
+    np.testing.assert_array_equal(short.frames[ACTION], longer.frames[ACTION][: short.num_frames])
+    assert short.completed == [(end, task) for end, task in longer.completed if end < short.num_frames]
+    # A length that not even one attempt fits in still gives that many frames.
+    assert play_episode("D", 20, 7, cameras=False, labelled_fraction=0.0).num_frames == 20
 
 
 def test_play_statistics_count_every_attempt_of_the_play_episodes():
