@@ -6,8 +6,13 @@ import pytest
 from gym_calvin.dataset import ACTION
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play_agent import (
+    MAX_TARGET_LEAD,
+    MAX_TARGET_TURN_LEAD,
+    PUSH_MIN_ROOM,
+    REACH_X,
     PlayAgent,
     applicable_tasks,
+    bounded_step,
     perform,
     play_episode,
     play_statistics,
@@ -16,6 +21,8 @@ from gym_calvin.play_agent import (
     success_rates,
     window_probability,
 )
+from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
+from gym_calvin.sequences import block_order, initial_scene_obs, initial_states
 
 
 def test_rel_action_is_calvins_clipped_and_wrapped_difference():
@@ -104,6 +111,8 @@ def test_recorded_rel_actions_replay_the_trajectory():
             tcp.append(obs["agent_pos"][:3])
             assert np.all(np.abs(action) <= 1.0) and abs(action[6]) == 1.0
             assert absolute.shape == (7,) and absolute[6] == action[6]
+            # The recorded absolute action is the one CALVIN's formula maps to the executed step.
+            np.testing.assert_allclose(rel_action(absolute, obs["agent_pos"].astype(np.float64)), action, atol=1e-4)
 
         result = perform(env, PlayAgent(env, np.random.default_rng(0)), "lift_blue_block_table", observation, record)
         assert result.done_at is not None
@@ -132,3 +141,56 @@ def test_agent_refuses_absolute_mode_and_unknown_tasks():
             next(PlayAgent(env, np.random.default_rng(0)).motion("open_the_fridge"))
     finally:
         env.close()
+
+
+def test_pushes_keep_clear_of_other_blocks_the_button_and_the_end_of_reach():
+    env = CalvinEnv(scene="D", task="push_red_block_right", obs_type="state")
+    try:
+        agent = PlayAgent(env, np.random.default_rng(0))
+        start = next(s for s in initial_states() if s["red_block"] == s["blue_block"] == "table")
+        scene_obs = initial_scene_obs(start, "D", np.random.default_rng(0))
+        order = block_order("D")
+        red, blue = (BLOCKS_START + BLOCK_DIM * order.index(color) for color in ("red", "blue"))
+
+        def place(red_x: float, blue_x: float) -> None:
+            obs = scene_obs.copy()
+            obs[red : red + 3] = (red_x, -0.12, obs[red + 2])
+            obs[blue : blue + 3] = (blue_x, -0.12, obs[blue + 2])
+            obs[red + 5] = obs[blue + 5] = np.pi / 2
+            env.reset(seed=0, options={"scene_obs": obs})
+
+        place(0.05, 0.23)
+        gap = 0.18 - 0.05  # centre distance less two half blocks (each at least 0.025 wide along x)
+        room = agent.push_room("red", "right")
+        assert 0.0 < room < gap
+        assert 0.0 < agent.push_room("blue", "left") < gap
+        # Left of the red block is the button (x -0.12 in D): too close for CALVIN's 0.1 m.
+        assert agent.push_room("red", "left") < PUSH_MIN_ROOM
+        assert not agent.feasible("push_red_block_left") and agent.feasible("push_red_block_right")
+        assert agent.feasible("rotate_red_block_left")  # only pushes are refused
+        place(0.05, 0.30)
+        assert agent.push_room("red", "right") == pytest.approx(room + 0.07)
+        place(0.0, REACH_X + 0.02)  # beyond the reach: no push either way
+        assert agent.push_room("blue", "left") == agent.push_room("blue", "right") == 0.0
+        assert agent.push_room("red", "right") > PUSH_MIN_ROOM
+    finally:
+        env.close()
+
+
+def test_bounded_step_keeps_the_ik_target_near_a_blocked_hand():
+    robot_obs = np.zeros(15)
+    robot_obs[:6] = (0.1, -0.1, 0.5, np.pi, 0.0, 1.5)
+    absolute = np.r_[0.1, -0.1, 0.45, np.pi, 0.0, 1.6, -1.0]  # 5 cm below and 0.1 rad round
+    # Target on the hand: the action is CALVIN's plain clipped step, unchanged.
+    np.testing.assert_array_equal(bounded_step(absolute, robot_obs, robot_obs[:3], robot_obs[3:6]), absolute)
+    # A hand held back while the target ran MAX_TARGET_LEAD ahead: no further step that way, the
+    # step back is allowed, and the returned pose is the one CALVIN's rel_action maps to that step.
+    target = robot_obs[:3] - (0.0, 0.0, MAX_TARGET_LEAD)
+    turned = robot_obs[3:6] + (0.0, 0.0, MAX_TARGET_TURN_LEAD)
+    bounded = bounded_step(absolute, robot_obs, target, turned)
+    action = rel_action(bounded, robot_obs)
+    assert action[2] == pytest.approx(0.0) and action[5] == pytest.approx(0.0)
+    np.testing.assert_allclose(action[[0, 1, 3, 4]], 0.0, atol=1e-12)
+    assert action[6] == -1.0
+    up = bounded_step(np.r_[robot_obs[:3] + (0, 0, 0.05), robot_obs[3:6], 1.0], robot_obs, target, turned)
+    assert rel_action(up, robot_obs)[2] == pytest.approx(1.0)
