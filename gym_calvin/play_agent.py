@@ -62,7 +62,7 @@ SPEED_RANGE = (0.011, 0.018)  # tool speed in free space, m/step
 CONTACT_SPEED_RANGE = (0.005, 0.009)  # while pushing, pulling or sliding something
 TURN_SPEED_RANGE = (0.03, 0.045)  # rad/step
 RAMP_STEPS = (2, 4)  # a move speeds up and slows down over this many steps
-PAUSE_RANGE = (0, 3)  # steps, between phases
+PAUSE_RANGE = (0, 2)  # steps, between phases
 GRIPPER_STEPS = (5, 8)  # steps to wait for the fingers to close or open (they take about 5)
 DRIFT_DECAY = 0.9  # free-space offset: AR(1) decay per step
 DRIFT_SIGMA = 0.0006  # and innovation, m
@@ -280,7 +280,7 @@ class PlayAgent:
         self._cmd = Waypoint(self._cmd.pos, self._cmd.rotation, gripper)
         yield from self._pause(*GRIPPER_STEPS)
 
-    def _retreat_up(self, height=(0.06, 0.12)) -> Iterator[np.ndarray]:
+    def _retreat_up(self, height=(0.04, 0.09)) -> Iterator[np.ndarray]:
         up = self._cmd.pos + (0.0, 0.0, self.rng.uniform(*height))
         yield from self._move(up, settle=False)
 
