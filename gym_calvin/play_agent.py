@@ -53,9 +53,11 @@ OPEN, CLOSE = 1.0, -1.0
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 FINGERTIP_BELOW_TCP = 0.018  # the finger pads end this far beyond the tool-centre point (robot.py)
-# Tool x this far inside the cabinet opening: the hand misses the walls (measured). Grasping leans
-# in less far than placing, which lowers the held block from above.
-CABINET_GRASP_CLEARANCE = 0.085
+# Tool x this far inside the cabinet opening: the hand, about 0.2 m wide along the finger axis,
+# reaches the front faces of the walls and of the door when it leans in (at 0.085 it shoved a
+# half-open door and caught the right wall, seen in play). Grasping leans in less far than placing,
+# which lowers the held block from above.
+CABINET_GRASP_CLEARANCE = 0.1
 CABINET_PLACE_CLEARANCE = 0.115
 # Peak speeds of a move, kept under CALVIN's rel_actions limits of 0.02 m and 0.05 rad per step.
 SPEED_RANGE = (0.011, 0.018)  # tool speed in free space, m/step
@@ -67,6 +69,9 @@ GRIPPER_STEPS = (5, 8)  # steps to wait for the fingers to close or open (they t
 DRIFT_DECAY = 0.9  # free-space offset: AR(1) decay per step
 DRIFT_SIGMA = 0.0006  # and innovation, m
 APPROACH_HEIGHT = (0.05, 0.10)  # above an object before descending to it
+# Free moves pass the sliding door's handle at least this far in front of it or above it (the
+# fingers of a tool leaning into the cabinet reach a few cm beyond the tool-centre point).
+HANDLE_CLEARANCE = 0.06
 SETTLE_TOLERANCE = 0.006  # a waypoint counts as reached within this distance
 SETTLE_MAX_STEPS = 15
 GRASP_TCP_ABOVE_CENTER = (0.0, 0.006)  # grasp point above the block centre
@@ -86,6 +91,10 @@ SWITCH_YAW = 0.0  # fingers close along the switch's axis
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
 FINGER_HALF_THICKNESS = 0.012  # closed fingers, half their extent along the finger axis
 PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
+# The tool yaw with the wrist joint (panda_joint7, +-2.9 rad) mid-range: the neutral arm has yaw 1.5
+# at joint 0.553 (robot.py). Turns keep the yaw within pi of this instead of taking the short
+# way round, which can run the wrist into its limit (the arm then gives up position to turn).
+WRIST_YAW_CENTER = 0.947
 PUSH_DISTANCE = (0.13, 0.16)
 ROTATE_ANGLE = (np.radians(80), np.radians(115))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
@@ -171,6 +180,15 @@ def tool_yaw(rotation: Rotation) -> float:
     return float(np.arctan2(finger[0], -finger[1]))
 
 
+def wrist_turn(start: Rotation, end: Rotation) -> float:
+    """The yaw change from `start` to `end` within WRIST_YAW_CENTER +- pi (0 unless the fingers
+    close horizontally at both ends, where the yaw is defined)."""
+    if max(abs(start.as_matrix()[2, 1]), abs(end.as_matrix()[2, 1])) > 0.5:
+        return 0.0
+    a, b = (WRIST_YAW_CENTER + wrap_to_pi(tool_yaw(r) - WRIST_YAW_CENTER) for r in (start, end))
+    return float(b - a)
+
+
 def grasp_yaws(block_yaw: float, cube: bool) -> np.ndarray:
     """Tool yaws that close the fingers across a block's 4 cm side (any side for a cube)."""
     step = np.pi / 2 if cube else np.pi
@@ -250,11 +268,22 @@ class PlayAgent:
 
     def _move(self, pos, rotation: Rotation | None = None, gripper: float | None = None,
               speed_range=SPEED_RANGE, drift: bool = True, settle: bool = True) -> Iterator[np.ndarray]:
-        """Ease from the last commanded pose to `pos`/`rotation` at a random speed."""
+        """Ease from the last commanded pose to `pos`/`rotation` at a random speed; a free-space
+        move (`drift`) that would sweep the hand through the sliding door's handle goes round
+        in front of it, and a turn goes the way round that the wrist can follow."""
         start = self._cmd
         rotation = start.rotation if rotation is None else rotation
         gripper = start.gripper if gripper is None else gripper
         pos = np.asarray(pos, dtype=float)
+        via = self._handle_detour(start.pos, pos) if drift else None
+        if via is not None:
+            yield from self._move(via, rotation, gripper, speed_range, settle=False)
+            start = self._cmd
+        turn = wrist_turn(start.rotation, rotation)
+        if abs(turn) > np.pi:  # the short way round passes the wrist's limit: go the long way
+            halfway = Rotation.from_euler("z", turn / 2) * start.rotation
+            yield from self._move((start.pos + pos) / 2, halfway, gripper, speed_range, drift, settle=False)
+            start = self._cmd
         distance = np.linalg.norm(pos - start.pos)
         angle = (rotation * start.rotation.inv()).magnitude()
         ramp = int(self.rng.integers(*RAMP_STEPS, endpoint=True))
@@ -271,6 +300,18 @@ class PlayAgent:
                 if np.linalg.norm(self.env.robot_obs()[:3] - (pos + self._drift)) < SETTLE_TOLERANCE:
                     break
                 yield self._action(self._cmd, drift=False)
+
+    def _handle_detour(self, start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
+        """A point in front of the door handle if the line from `start` to `end` passes the
+        handle's x closer to it than HANDLE_CLEARANCE (in front of it and above it), else None."""
+        handle, size = self._part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
+        if not min(start[0], end[0]) < handle[0] < max(start[0], end[0]):
+            return None
+        at = start + (handle[0] - start[0]) / (end[0] - start[0]) * (end - start)
+        front, top = handle[1] - size[1] / 2 - HANDLE_CLEARANCE, handle[2] + size[2] / 2 + HANDLE_CLEARANCE
+        if at[1] < front or at[2] > top:
+            return None
+        return np.array([handle[0], front, at[2]])
 
     def _pause(self, low: int = PAUSE_RANGE[0], high: int = PAUSE_RANGE[1]) -> Iterator[np.ndarray]:
         for _ in range(int(self.rng.integers(low, high + 1))):
