@@ -803,7 +803,8 @@ def success_rates(tasks=TASK_NAMES, trials: int = 20, scene: str = "D", seed: in
 
 @dataclass
 class PlayEpisode:
-    """One recorded play episode: per-frame arrays (keys of the dataset's features) and windows."""
+    """One recorded play episode: per-frame arrays (keys of the dataset's features) and a window
+    for each completed task."""
 
     frames: dict[str, np.ndarray]
     windows: list[LanguageWindow]
@@ -840,16 +841,11 @@ def _open_tasks(symbolic: dict) -> list[str]:
     return tasks
 
 
-def window_probability(labelled_fraction: float, num_frames: int, num_completed: int) -> float:
-    """The chance that a completed task gets a window, so that windows/frame is `labelled_fraction`."""
-    if num_completed == 0:
-        return 0.0
-    return min(1.0, labelled_fraction * num_frames / num_completed)
-
-
-def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction: float) -> PlayEpisode:
+def play_episode(scene: str, length: int, seed, cameras: bool) -> PlayEpisode:
     """Record one play episode of at most `length` frames: the task attempts that fit whole (fewer
-    if no task applies any more), or the first `length` frames if not even one fits."""
+    if no task applies any more), or the first `length` frames if not even one fits. Every
+    completed task gets a window with a random training paraphrase; which of them a dataset keeps
+    is the generator's choice (scripts/generate_play_data.py)."""
     rng = np.random.default_rng(seed)
     env = CalvinEnv(scene=scene, task=_PLAY_ENV_TASK, obs_type="pixels_agent_pos" if cameras else "state")
     try:
@@ -892,13 +888,11 @@ def play_episode(scene: str, length: int, seed, cameras: bool, labelled_fraction
     finally:
         env.close()
     completed = [(end, task) for end, task in completed if end < num_frames]
-    p = window_probability(labelled_fraction, num_frames, len(completed))
     windows = []
     for end, task in completed:
-        if rng.random() < p:
-            sentences = TRAIN_SENTENCES[task]
-            sentence = sentences[int(rng.integers(len(sentences)))]
-            windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))
+        sentences = TRAIN_SENTENCES[task]
+        sentence = sentences[int(rng.integers(len(sentences)))]
+        windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))
     return PlayEpisode(frames, windows, completed, attempts)
 
 
@@ -914,7 +908,7 @@ def play_statistics(scene: str = "D", episodes: int = 40, length: int = 800, see
     tally: dict[str, list[int]] = {}
     frames = completions = 0
     for episode_seed in tqdm(range(seed, seed + episodes), desc="play episodes"):
-        episode = play_episode(scene, length, episode_seed, cameras=False, labelled_fraction=0.0)
+        episode = play_episode(scene, length, episode_seed, cameras=False)
         frames += episode.num_frames
         completions += len(episode.completed)
         for task, done in episode.attempts:

@@ -7,12 +7,11 @@ scene_obs with the blocks as red, blue, pink (observation.environment_state), CA
 rel_actions (action, exactly what the env executed) and the absolute tool-pose action
 (absolute_action), plus the static and gripper images unless --state-only.
 
-Sparse language as in CALVIN: a completed task gets a 64-frame window ending at the first frame
-that shows it done, labelled with a random training paraphrase. Each completion is labelled with
-probability p = min(1, f * L / n) for an episode of L frames with n completions, so that the
-expected number of windows per frame is f (--labelled-fraction, default CALVIN D's 5,124 windows
-over 512,077 frames) wherever the agent completes tasks often enough; otherwise every completion
-is labelled.
+Sparse language as in CALVIN: a completed task can get a 64-frame window ending at the first
+frame that shows it done, labelled with a random training paraphrase. The generator keeps the
+windows written at f per frame written (--labelled-fraction, default CALVIN D's 5,124 windows over
+512,077 frames): after each episode it labels as many of the episode's completions, chosen at
+random, as that running count asks for, or every one when the agent has completed fewer.
 
 Writing is all or nothing (`PlayDatasetWriter`): an interrupted run leaves no dataset at
 --output-root, and re-running starts again from scratch (the data is the same for the same seed
@@ -31,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from gym_calvin.dataset import PlayDatasetWriter
+from gym_calvin.dataset import LanguageWindow, PlayDatasetWriter
 from gym_calvin.play_agent import CALVIN_D_WINDOWS_PER_FRAME, play_episode_job
 from gym_calvin.sequences import SCENES
 
@@ -70,6 +69,7 @@ def generate(
         raise ValueError(f"workers must be a positive int, got {workers!r}")
 
     seeds = np.random.SeedSequence(seed)
+    label_rng = np.random.default_rng(seeds.spawn(1)[0])
     bar = tqdm(total=target, unit="frame" if num_frames is not None else "episode", disable=not progress)
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
@@ -83,14 +83,15 @@ def generate(
                     lengths += [remaining % episode_length] if remaining % episode_length else []
                 else:
                     lengths = [episode_length] * (target - done)
-                jobs = [(scene, n, s, cameras, labelled_fraction) for n, s in zip(lengths, seeds.spawn(len(lengths)))]
+                jobs = [(scene, n, s, cameras) for n, s in zip(lengths, seeds.spawn(len(lengths)))]
                 episodes = pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs)
                 for episode in episodes:
                     if episode.num_frames == 0:
                         continue
                     for i in range(episode.num_frames):
                         writer.add_frame({key: values[i] for key, values in episode.frames.items()})
-                    writer.save_episode(windows=episode.windows)
+                    wanted = round(labelled_fraction * (frames + episode.num_frames)) - writer.num_windows
+                    writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
                     frames += episode.num_frames
                     completions += len(episode.completed)
                     step = episode.num_frames if num_frames is not None else 1
@@ -104,6 +105,16 @@ def generate(
     if progress:
         print(density_report(frames, writer.num_windows, completions, labelled_fraction))
     return Path(output_root)
+
+
+def choose_windows(windows: list[LanguageWindow], wanted: int, rng: np.random.Generator) -> list[LanguageWindow]:
+    """`wanted` of `windows` at random (all of them if there are fewer, none if `wanted` < 1), in order."""
+    if wanted >= len(windows):
+        return list(windows)
+    if wanted < 1:
+        return []
+    keep = np.sort(rng.choice(len(windows), size=wanted, replace=False))
+    return [windows[i] for i in keep]
 
 
 def density_report(frames: int, windows: int, completions: int, labelled_fraction: float) -> str:

@@ -1,5 +1,6 @@
 """scripts/generate_play_data.py: short state-only and camera runs load as LeRobot datasets."""
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from gym_calvin.dataset import (
     GRIPPER_IMAGE,
     STATE,
     STATIC_IMAGE,
+    LanguageWindow,
     read_language_annotations,
 )
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -81,12 +83,25 @@ def test_camera_run_records_both_images_and_default_density(script, tmp_path):
         progress=False,
     )
     dataset = LeRobotDataset("test/play_cams", root=root)
-    assert dataset.num_frames == 90 and dataset.fps == 30
+    assert 45 < dataset.num_frames <= 90 and dataset.fps == 30  # ends after its last whole attempt
     frame = dataset[45]
     assert tuple(frame[STATIC_IMAGE].shape) == (3, 200, 200)
     assert tuple(frame[GRIPPER_IMAGE].shape) == (3, 84, 84)
     assert frame[STATIC_IMAGE].std() > 0.05
     check_language(root, dataset)
+
+
+def test_windows_are_chosen_to_keep_up_the_asked_density(script):
+    windows = [LanguageWindow(end - 63, end, "open_drawer", "pull the drawer open") for end in (70, 150, 260, 400)]
+    rng = np.random.default_rng(0)
+    assert script.choose_windows(windows, 9, rng) == windows  # fewer completions than asked: all
+    assert script.choose_windows(windows, 0, rng) == script.choose_windows(windows, -2, rng) == []
+    chosen = script.choose_windows(windows, 2, rng)
+    assert len(chosen) == 2 and set(chosen) <= set(windows)
+    assert [w.end for w in chosen] == sorted(w.end for w in chosen)
+    # Over many draws every completion is equally likely to be labelled.
+    counts = Counter(w.end for _ in range(2000) for w in script.choose_windows(windows, 1, rng))
+    assert set(counts) == {70, 150, 260, 400} and min(counts.values()) > 400
 
 
 def test_bad_arguments_raise_clear_errors(script, tmp_path):

@@ -19,7 +19,6 @@ from gym_calvin.play_agent import (
     play_tasks,
     rel_action,
     success_rates,
-    window_probability,
 )
 from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
 from gym_calvin.sequences import block_order, initial_scene_obs, initial_states
@@ -33,12 +32,6 @@ def test_rel_action_is_calvins_clipped_and_wrapped_difference():
     # 0.01 m -> 0.5; -0.05 m clipped to -0.02 m -> -1; roll 3.1 -> -3.1 is +0.083 rad across pi,
     # clipped to 0.05 -> 1; yaw -3.1 -> 3.1 is -0.083 -> -1; pitch 0.02 -> 0.4; gripper binarised.
     np.testing.assert_allclose(action, [0.5, -1.0, 0.0, 1.0, 0.4, -1.0, -1.0], atol=1e-9)
-
-
-def test_window_probability_matches_the_windows_per_frame():
-    assert window_probability(0.01, 1000, 20) == pytest.approx(0.5)
-    assert window_probability(0.01, 1000, 5) == 1.0  # too few completions: label them all
-    assert window_probability(0.01, 1000, 0) == 0.0
 
 
 def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
@@ -63,8 +56,8 @@ def test_play_never_lifts_a_block_it_could_not_put_anywhere():
 
 
 def test_play_episode_ends_after_its_last_whole_task_attempt():
-    short = play_episode("D", 300, 7, cameras=False, labelled_fraction=0.0)
-    longer = play_episode("D", 3000, 7, cameras=False, labelled_fraction=0.0)
+    short = play_episode("D", 300, 7, cameras=False)
+    longer = play_episode("D", 3000, 7, cameras=False)
     assert 0 < short.num_frames <= 300
     # The same seed plays the same attempts: the short episode is the longer one cut between two
     # attempts, before the one that would have run past 300 frames.
@@ -73,12 +66,12 @@ def test_play_episode_ends_after_its_last_whole_task_attempt():
     np.testing.assert_array_equal(short.frames[ACTION], longer.frames[ACTION][: short.num_frames])
     assert short.completed == [(end, task) for end, task in longer.completed if end < short.num_frames]
     # A length that not even one attempt fits in still gives that many frames.
-    assert play_episode("D", 20, 7, cameras=False, labelled_fraction=0.0).num_frames == 20
+    assert play_episode("D", 20, 7, cameras=False).num_frames == 20
 
 
 def test_play_statistics_count_every_attempt_of_the_play_episodes():
-    episode = play_episode("D", 300, 5, cameras=False, labelled_fraction=0.0)
-    assert episode.attempts and not episode.windows
+    episode = play_episode("D", 300, 5, cameras=False)
+    assert episode.attempts and [(w.end, w.task_name) for w in episode.windows] == episode.completed
     assert sum(done for _, done in episode.attempts) >= len(episode.completed)
     stats = play_statistics("D", episodes=1, length=300, seed=5)
     assert stats["frames"] == episode.num_frames
