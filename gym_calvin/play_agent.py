@@ -841,11 +841,14 @@ def _open_tasks(symbolic: dict) -> list[str]:
     return tasks
 
 
-def play_episode(scene: str, length: int, seed, cameras: bool) -> PlayEpisode:
+def play_episode(
+    scene: str, length: int, seed, cameras: bool, task_weights: dict[str, float] | None = None
+) -> PlayEpisode:
     """Record one play episode of at most `length` frames: the task attempts that fit whole (fewer
-    if no task applies any more), or the first `length` frames if not even one fits. Every
-    completed task gets a window with a random training paraphrase; which of them a dataset keeps
-    is the generator's choice (scripts/generate_play_data.py)."""
+    if no task applies any more), or the first `length` frames if not even one fits. Each next task
+    is drawn among those the agent can do, uniformly or in proportion to `task_weights` (positive;
+    1 for a task it leaves out). Every completed task gets a window with a random training
+    paraphrase; which of them a dataset keeps is the generator's choice (scripts/generate_play_data.py)."""
     rng = np.random.default_rng(seed)
     env = CalvinEnv(scene=scene, task=_PLAY_ENV_TASK, obs_type="pixels_agent_pos" if cameras else "state")
     try:
@@ -872,7 +875,11 @@ def play_episode(scene: str, length: int, seed, cameras: bool) -> PlayEpisode:
             tasks = [task for task in play_tasks(symbolic_state(env.scene_state(), scene)) if agent.feasible(task)]
             if not tasks:
                 break
-            task = tasks[int(rng.integers(len(tasks)))]
+            if task_weights is None:
+                task = tasks[int(rng.integers(len(tasks)))]
+            else:
+                weights = np.array([task_weights.get(t, 1.0) for t in tasks])
+                task = tasks[int(rng.choice(len(tasks), p=weights / weights.sum()))]
             first = len(columns[ACTION])
             result = perform(env, agent, task, observation, on_step=record)
             observation = result.observation

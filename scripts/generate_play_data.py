@@ -11,7 +11,9 @@ Sparse language as in CALVIN: a completed task can get a 64-frame window ending 
 frame that shows it done, labelled with a random training paraphrase. The generator keeps the
 windows written at f per frame written (--labelled-fraction, default CALVIN D's 5,124 windows over
 512,077 frames): after each episode it labels as many of the episode's completions, chosen at
-random, as that running count asks for, or every one when the agent has completed fewer.
+random, as that running count asks for, or every one when the agent has completed fewer. To
+balance the tasks as CALVIN's windows are, the play loop draws each next task with weights that
+favour the tasks completed least so far (updated between rounds of 8 episodes).
 
 Writing is all or nothing (`PlayDatasetWriter`): an interrupted run leaves no dataset at
 --output-root, and re-running starts again from scratch (the data is the same for the same seed
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +36,13 @@ from tqdm import tqdm
 from gym_calvin.dataset import LanguageWindow, PlayDatasetWriter
 from gym_calvin.play_agent import CALVIN_D_WINDOWS_PER_FRAME, play_episode_job
 from gym_calvin.sequences import SCENES
+from gym_calvin.tasks import TASK_NAMES
 
 DEFAULT_EPISODE_LENGTH = 1000  # our design: frames per play episode
+# Our design: the task weights (`task_weights`) are updated from the completions so far after every
+# round of this many episodes (a fixed number, so the data do not depend on --workers).
+ROUND_EPISODES = 8
+MAX_TASK_WEIGHT = 8.0
 
 
 def generate(
@@ -75,6 +83,7 @@ def generate(
     try:
         with PlayDatasetWriter(output_root, repo_id, cameras=cameras, overwrite=overwrite) as writer:
             done = frames = completions = 0
+            completed_tasks: Counter[str] = Counter()
             while done < target:
                 # One round of episodes; episodes cut short by a stuck scene make another round.
                 if num_frames is not None:
@@ -83,21 +92,24 @@ def generate(
                     lengths += [remaining % episode_length] if remaining % episode_length else []
                 else:
                     lengths = [episode_length] * (target - done)
-                jobs = [(scene, n, s, cameras) for n, s in zip(lengths, seeds.spawn(len(lengths)))]
-                episodes = pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs)
-                for episode in episodes:
-                    if episode.num_frames == 0:
-                        continue
-                    for i in range(episode.num_frames):
-                        writer.add_frame({key: values[i] for key, values in episode.frames.items()})
-                    wanted = round(labelled_fraction * (frames + episode.num_frames)) - writer.num_windows
-                    writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
-                    frames += episode.num_frames
-                    completions += len(episode.completed)
-                    step = episode.num_frames if num_frames is not None else 1
-                    done += step
-                    bar.update(step)
-                    bar.set_postfix(windows=writer.num_windows)
+                for first in range(0, len(lengths), ROUND_EPISODES):
+                    chunk = lengths[first : first + ROUND_EPISODES]
+                    weights = task_weights(completed_tasks)
+                    jobs = [(scene, n, s, cameras, weights) for n, s in zip(chunk, seeds.spawn(len(chunk)))]
+                    for episode in pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs):
+                        if episode.num_frames == 0:
+                            continue
+                        for i in range(episode.num_frames):
+                            writer.add_frame({key: values[i] for key, values in episode.frames.items()})
+                        wanted = round(labelled_fraction * (frames + episode.num_frames)) - writer.num_windows
+                        writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
+                        frames += episode.num_frames
+                        completions += len(episode.completed)
+                        completed_tasks.update(task for _, task in episode.completed)
+                        step = episode.num_frames if num_frames is not None else 1
+                        done += step
+                        bar.update(step)
+                        bar.set_postfix(windows=writer.num_windows)
     finally:
         if pool is not None:
             pool.terminate()
@@ -105,6 +117,17 @@ def generate(
     if progress:
         print(density_report(frames, writer.num_windows, completions, labelled_fraction))
     return Path(output_root)
+
+
+def task_weights(completed: Counter[str]) -> dict[str, float]:
+    """Weights for the play loop's task choice: the mean number of completions per task over the
+    task's own (each +1), clipped to [1/MAX_TASK_WEIGHT, MAX_TASK_WEIGHT], so that tasks done rarely
+    so far are chosen more often when they apply (CALVIN's windows are balanced across tasks)."""
+    mean = sum(completed[task] for task in TASK_NAMES) / len(TASK_NAMES)
+    return {
+        task: float(np.clip((mean + 1) / (completed[task] + 1), 1 / MAX_TASK_WEIGHT, MAX_TASK_WEIGHT))
+        for task in TASK_NAMES
+    }
 
 
 def choose_windows(windows: list[LanguageWindow], wanted: int, rng: np.random.Generator) -> list[LanguageWindow]:

@@ -20,6 +20,7 @@ from gym_calvin.dataset import (
 )
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.play_agent import WINDOW_LENGTH
+from gym_calvin.tasks import TASK_NAMES
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +103,17 @@ def test_windows_are_chosen_to_keep_up_the_asked_density(script):
     # Over many draws every completion is equally likely to be labelled.
     counts = Counter(w.end for _ in range(2000) for w in script.choose_windows(windows, 1, rng))
     assert set(counts) == {70, 150, 260, 400} and min(counts.values()) > 400
+
+
+def test_task_weights_favour_the_tasks_completed_least(script):
+    assert set(script.task_weights(Counter()).values()) == {1.0}  # nothing done yet: uniform
+    counts = Counter({task: 10 for task in TASK_NAMES})
+    counts.update({"open_drawer": 30, "lift_red_block_drawer": -9})
+    weights = script.task_weights(counts)
+    assert set(weights) == set(TASK_NAMES)
+    assert weights["lift_red_block_drawer"] > weights["rotate_red_block_left"] > weights["open_drawer"]
+    rare = script.task_weights(Counter({"open_drawer": 10_000}))
+    assert rare["open_drawer"] == 1 / script.MAX_TASK_WEIGHT and rare["close_drawer"] == script.MAX_TASK_WEIGHT
 
 
 def test_bad_arguments_raise_clear_errors(script, tmp_path):

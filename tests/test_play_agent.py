@@ -22,6 +22,7 @@ from gym_calvin.play_agent import (
 )
 from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
 from gym_calvin.sequences import block_order, initial_scene_obs, initial_states
+from gym_calvin.tasks import TASK_NAMES
 
 
 def test_rel_action_is_calvins_clipped_and_wrapped_difference():
@@ -67,6 +68,13 @@ def test_play_episode_ends_after_its_last_whole_task_attempt():
     assert short.completed == [(end, task) for end, task in longer.completed if end < short.num_frames]
     # A length that not even one attempt fits in still gives that many frames.
     assert play_episode("D", 20, 7, cameras=False).num_frames == 20
+
+
+def test_play_episode_draws_tasks_by_their_weights():
+    lights = {"turn_on_led", "turn_off_led", "turn_on_lightbulb", "turn_off_lightbulb"}
+    weights = {task: 1e-12 for task in TASK_NAMES} | {task: 1.0 for task in lights}
+    episode = play_episode("D", 400, 3, cameras=False, task_weights=weights)
+    assert len(episode.attempts) >= 2 and {task for task, _ in episode.attempts} <= lights
 
 
 def test_play_statistics_count_every_attempt_of_the_play_episodes():
