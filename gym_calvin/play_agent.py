@@ -539,9 +539,11 @@ class PlayAgent:
         yield from self._move(contact + (dx + side * 0.01, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._move(self._cmd.pos + (side * 0.02, -self.rng.uniform(0.05, 0.09), 0.02), settle=False)
 
-    def _approach_front(self, pregrasp: np.ndarray, rotation: Rotation) -> Iterator[np.ndarray]:
-        """Turn to point forward away from the desk, then come to `pregrasp`."""
-        via = np.array([pregrasp[0], min(pregrasp[1], self._cmd.pos[1]) - 0.05, max(pregrasp[2], self._cmd.pos[2])])
+    def _approach_front(self, pregrasp: np.ndarray, rotation: Rotation, back: float = 0.05,
+                        ahead: float = 0.05) -> Iterator[np.ndarray]:
+        """Cross to `pregrasp`'s x in front of it (at least `back` in front of the hand's y and
+        `ahead` in front of the pregrasp's), turning to `rotation` on the way, then come to it."""
+        via = np.array([pregrasp[0], min(self._cmd.pos[1] - back, pregrasp[1] - ahead), max(pregrasp[2], self._cmd.pos[2])])
         yield from self._move(via, rotation, OPEN, settle=False)
         yield from self._move(pregrasp)
 
@@ -602,11 +604,8 @@ class PlayAgent:
         depth = self.rng.uniform(*SWITCH_GRIP_DEPTH)
         grasp = switch + (depth - FINGERTIP_BELOW_TCP) * normal + (self.rng.normal(0.0, 0.002), 0.0, 0.0)
         pregrasp = grasp - 0.06 * normal + (0.0, 0.0, self.rng.uniform(0.0, 0.03))
-        # Cross to the switch's x in front of it first: the straight line from the left half of
-        # the desk runs the fingers into the cabinet's right end.
-        via = np.array([pregrasp[0], min(self._cmd.pos[1], pregrasp[1] - 0.04), max(self._cmd.pos[2], pregrasp[2])])
-        yield from self._move(via, rotation, OPEN, settle=False)
-        yield from self._move(pregrasp)
+        # The straight line from the left half of the desk runs the fingers into the cabinet's right end.
+        yield from self._approach_front(pregrasp, rotation, back=0.0, ahead=0.04)
         yield from self._move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(CLOSE)
         moved = grasp + (target - q) * np.asarray(assets.SWITCH_AXIS)

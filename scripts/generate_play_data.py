@@ -82,10 +82,11 @@ def generate(
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
         with PlayDatasetWriter(output_root, repo_id, cameras=cameras, overwrite=overwrite) as writer:
-            done = frames = completions = 0
+            done = frames = 0
             completed_tasks: Counter[str] = Counter()
             while done < target:
-                # One round of episodes; episodes cut short by a stuck scene make another round.
+                # Episodes for the frames still missing (episodes cut short by a stuck scene leave some),
+                # played ROUND_EPISODES at a time.
                 if num_frames is not None:
                     remaining = target - done
                     lengths = [episode_length] * (remaining // episode_length)
@@ -104,7 +105,6 @@ def generate(
                         wanted = round(labelled_fraction * (frames + episode.num_frames)) - writer.num_windows
                         writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
                         frames += episode.num_frames
-                        completions += len(episode.completed)
                         completed_tasks.update(task for _, task in episode.completed)
                         step = episode.num_frames if num_frames is not None else 1
                         done += step
@@ -115,7 +115,7 @@ def generate(
             pool.terminate()
         bar.close()
     if progress:
-        print(density_report(frames, writer.num_windows, completions, labelled_fraction))
+        print(density_report(frames, writer.num_windows, sum(completed_tasks.values()), labelled_fraction))
     return Path(output_root)
 
 
