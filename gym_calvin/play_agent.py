@@ -47,7 +47,7 @@ from gym_calvin.sequences import (
     symbolic_state,
 )
 from gym_calvin.state import BLOCK_COLORS, DESK, DRAWER, SLIDE_DOOR, SWITCH
-from gym_calvin.tasks import TASK_NAMES, is_task_done
+from gym_calvin.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, TASK_NAMES, is_task_done
 
 OPEN, CLOSE = 1.0, -1.0
 
@@ -64,7 +64,7 @@ SPEED_RANGE = (0.011, 0.018)  # tool speed in free space, m/step
 CONTACT_SPEED_RANGE = (0.005, 0.009)  # while pushing, pulling or sliding something
 TURN_SPEED_RANGE = (0.03, 0.045)  # rad/step
 RAMP_STEPS = (2, 4)  # a move speeds up and slows down over this many steps
-PAUSE_RANGE = (0, 2)  # steps, between phases
+PAUSE_RANGE = (0, 1)  # steps, between phases
 GRIPPER_STEPS = (5, 8)  # steps to wait for the fingers to close or open (they take about 5)
 DRIFT_DECAY = 0.9  # free-space offset: AR(1) decay per step
 DRIFT_SIGMA = 0.0006  # and innovation, m
@@ -72,6 +72,9 @@ APPROACH_HEIGHT = (0.05, 0.10)  # above an object before descending to it
 # Free moves pass the sliding door's handle at least this far in front of it or above it (the
 # fingers of a tool leaning into the cabinet reach a few cm beyond the tool-centre point).
 HANDLE_CLEARANCE = 0.06
+# A free move from low in front of the desk (after opening the drawer, say) first rises to this
+# height over the desk top: the straight line ran the arm into the open drawer, shutting it half way.
+FRONT_RISE_CLEARANCE = 0.05
 SETTLE_TOLERANCE = 0.006  # a waypoint counts as reached within this distance
 SETTLE_MAX_STEPS = 15
 GRASP_TCP_ABOVE_CENTER = (0.0, 0.006)  # grasp point above the block centre
@@ -96,13 +99,23 @@ PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
 # way round, which can run the wrist into its limit (the arm then gives up position to turn).
 WRIST_YAW_CENTER = 0.947
 PUSH_DISTANCE = (0.13, 0.16)
-ROTATE_ANGLE = (np.radians(80), np.radians(115))
+ROTATE_ANGLE = (np.radians(72), np.radians(105))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
 # Table blocks right of this x are out of the arm's reach for pushes: the fingers cannot get behind
 # them (push_red_block_left from x = 0.34 / 0.37 / 0.40 succeeded 7 / 2 / 0 times of 8, measured).
 REACH_X = 0.345
 PUSH_CLEARANCE = 0.01  # pushed blocks stop this far short of another block or the button
 PUSH_MIN_ROOM = 0.11  # a push needs this much room: CALVIN's 0.1 m and a margin
+PUSH_FINGER_START = 0.03  # the closed fingers come down this far behind the pushed block's face
+# Open fingers reach this far from the grasp centre along the finger axis (pad at 0.04, finger
+# body and a margin), and this far across it: a block there is in the way of a grasp from above.
+FINGER_REACH = 0.065
+FINGER_HALF_WIDTH = 0.015
+# The drawer and the sliding door are pushed or pulled to within this of their limits; a move
+# needs CALVIN's threshold plus JOINT_MARGIN of travel (a drawer left at 0.11 by a bump can be
+# neither opened nor closed by 0.12).
+JOINT_END_MARGIN = 0.005
+JOINT_MARGIN = 0.01
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
 # How far the env's IK target may lead the measured tool (per axis). Free moves lead by under
 # 0.02 m and 0.035 rad in 90% of steps (measured); a blocked hand used to wind up by over 1 m.
@@ -267,22 +280,26 @@ class PlayAgent:
         return np.r_[waypoint.pos + self._drift, waypoint.rotation.as_euler("xyz"), waypoint.gripper]
 
     def _move(self, pos, rotation: Rotation | None = None, gripper: float | None = None,
-              speed_range=SPEED_RANGE, drift: bool = True, settle: bool = True) -> Iterator[np.ndarray]:
+              speed_range=SPEED_RANGE, drift: bool = True, settle: bool = True,
+              detour: bool = True) -> Iterator[np.ndarray]:
         """Ease from the last commanded pose to `pos`/`rotation` at a random speed; a free-space
-        move (`drift`) that would sweep the hand through the sliding door's handle goes round
-        in front of it, and a turn goes the way round that the wrist can follow."""
+        move (`drift`, `detour`) from low in front of the desk rises first, one that would sweep
+        the hand through the sliding door's handle goes round in front of it, and a turn goes the
+        way round that the wrist can follow."""
         start = self._cmd
         rotation = start.rotation if rotation is None else rotation
         gripper = start.gripper if gripper is None else gripper
         pos = np.asarray(pos, dtype=float)
-        via = self._handle_detour(start.pos, pos) if drift else None
-        if via is not None:
-            yield from self._move(via, rotation, gripper, speed_range, settle=False)
-            start = self._cmd
+        if drift and detour:
+            for find_via in (self._front_rise, self._handle_detour):
+                via = find_via(start.pos, pos)
+                if via is not None:
+                    yield from self._move(via, rotation, gripper, speed_range, settle=False, detour=False)
+                    start = self._cmd
         turn = wrist_turn(start.rotation, rotation)
         if abs(turn) > np.pi:  # the short way round passes the wrist's limit: go the long way
             halfway = Rotation.from_euler("z", turn / 2) * start.rotation
-            yield from self._move((start.pos + pos) / 2, halfway, gripper, speed_range, drift, settle=False)
+            yield from self._move((start.pos + pos) / 2, halfway, gripper, speed_range, drift, settle=False, detour=False)
             start = self._cmd
         distance = np.linalg.norm(pos - start.pos)
         angle = (rotation * start.rotation.inv()).magnitude()
@@ -300,6 +317,18 @@ class PlayAgent:
                 if np.linalg.norm(self.env.robot_obs()[:3] - (pos + self._drift)) < SETTLE_TOLERANCE:
                     break
                 yield self._action(self._cmd, drift=False)
+
+    def _front_rise(self, start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
+        """The point above `start` at FRONT_RISE_CLEARANCE over the desk top if `start` is in front
+        of the desk below that height and `end` is not, else None."""
+        height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
+
+        def low_in_front(point: np.ndarray) -> bool:
+            return point[1] < -assets.DESK_HALF_Y and point[2] < height
+
+        if not low_in_front(start) or low_in_front(end):
+            return None
+        return np.array([start[0], start[1], height])
 
     def _handle_detour(self, start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
         """A point in front of the door handle if the line from `start` to `end` passes the
@@ -363,8 +392,9 @@ class PlayAgent:
         yield from self._pause()
 
     def _grasp_rotation(self, color: str, preferred: float = PREFERRED_YAW, tilt: float = 0.0) -> Rotation:
-        yaw = float(self._block(color).euler[2])
-        candidates = grasp_yaws(yaw, self._is_cube(color))
+        candidates = self._clear_grasp_yaws(color)
+        if not candidates.size:
+            candidates = grasp_yaws(float(self._block(color).euler[2]), self._is_cube(color))
         return tool_rotation(nearest_yaw(candidates, preferred + self.rng.normal(0.0, 0.15)), tilt)
 
     def _grasp_from_above(self, color: str, preferred: float = PREFERRED_YAW) -> Iterator[np.ndarray]:
@@ -390,7 +420,7 @@ class PlayAgent:
             return
         yield from self._grasp_from_above(color)
         up = self._cmd.pos + (*self.rng.normal(0.0, 0.01, 2), self.rng.uniform(*LIFT_HEIGHT[surface]))
-        yield from self._move(up, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._move(up)
 
     def _cabinet_opening(self, near: float | None = None) -> tuple[float, float]:
         """The x-span of the cabinet that the sliding door leaves open: on the side of the door
@@ -463,7 +493,7 @@ class PlayAgent:
         half = self._half_extent(color, float(block.euler[2]))
         side = -np.sign(dx)
         z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
-        start = np.array([block.pos[0] + side * (half[0] + 0.03), block.pos[1] + self.rng.normal(0.0, 0.006), z])
+        start = np.array([block.pos[0] + side * (half[0] + PUSH_FINGER_START), block.pos[1] + self.rng.normal(0.0, 0.006), z])
         rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
         yield from self._move(start + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
         yield from self._move(start, drift=False, speed_range=CONTACT_SPEED_RANGE)
@@ -472,7 +502,8 @@ class PlayAgent:
 
     def push_room(self, color: str, direction: str) -> float:
         """How far a table block can be pushed along x before it nears the desk's edge, the end of
-        the arm's reach, another block or the button; 0 for a block already out of reach."""
+        the arm's reach, another block or the button; 0 for a block already out of reach or with
+        another block where the fingers would come down behind it."""
         state = self.env.scene_state()
         block = state.blocks[color]
         half = self._half_extent(color, float(block.euler[2]))
@@ -491,24 +522,68 @@ class PlayAgent:
         ]
         for center, extent in obstacles:
             ahead = sign * (center[0] - block.pos[0])
-            if ahead > 0 and abs(center[1] - block.pos[1]) < half[1] + extent[1] + PUSH_CLEARANCE:
+            if abs(center[1] - block.pos[1]) >= half[1] + extent[1] + PUSH_CLEARANCE:
+                continue
+            if ahead > 0:
                 room = min(room, ahead - half[0] - extent[0] - PUSH_CLEARANCE)
+            elif -ahead - extent[0] < half[0] + PUSH_FINGER_START + FINGER_HALF_THICKNESS + PUSH_CLEARANCE:
+                return 0.0
         return float(room)
 
     def feasible(self, task: str) -> bool:
         """Whether the agent can do `task` in the scene as it is (the symbolic state allows more:
-        a block with another one right beside it cannot be pushed towards it, for instance)."""
+        a block with another one right beside it cannot be pushed towards it, nor grasped across
+        it, and a drawer half open can be moved by less than CALVIN's threshold either way)."""
         words = task.split("_")
         if words[0] == "push" and words[1] in BLOCK_COLORS:
             return self.push_room(words[1], words[3]) >= PUSH_MIN_ROOM
+        if words[0] == "rotate":
+            return self._block(words[1]).pos[0] <= REACH_X and bool(self._clear_grasp_yaws(words[1]).size)
+        if task.startswith("lift") and words[3] == "table":
+            return bool(self._clear_grasp_yaws(words[1]).size)
+        if task in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"):
+            return self.joint_travel(task) > JOINT_MARGIN + (DRAWER_MIN_MOVE if "drawer" in task else SLIDER_MIN_MOVE)
         return True
+
+    def joint_travel(self, task: str) -> float:
+        """How far the agent can move the drawer or the sliding door the way `task` asks."""
+        state = self.env.scene_state()
+        if task == "open_drawer":
+            return assets.DRAWER_UPPER - JOINT_END_MARGIN - state.drawer
+        if task == "close_drawer":
+            return state.drawer
+        if task == "move_slider_left":
+            return self.layout.slide_upper - JOINT_END_MARGIN - state.slider
+        return state.slider - JOINT_END_MARGIN
+
+    def _clear_grasp_yaws(self, color: str) -> np.ndarray:
+        """The grasp yaws (`grasp_yaws`) whose open fingers, lowered onto the block, meet no
+        other block lying at its height."""
+        state = self.env.scene_state()
+        block = state.blocks[color]
+        yaws = grasp_yaws(float(block.euler[2]), self._is_cube(color))
+        clear = np.ones(len(yaws), dtype=bool)
+        for other_color, other in state.blocks.items():
+            if other_color == color or abs(other.pos[2] - block.pos[2]) > sequences.BLOCK_HEIGHT / 2:
+                continue
+            lx, ly, _ = self._block_size(other_color)
+            for i, yaw in enumerate(yaws):
+                across, along = np.array([np.cos(yaw), np.sin(yaw)]), np.array([np.sin(yaw), -np.cos(yaw)])
+                offset = other.pos[:2] - block.pos[:2]
+                phi = float(other.euler[2]) - yaw
+                # The other block's half extents along the finger axis and across it.
+                half_along = 0.5 * (lx * abs(np.sin(phi)) + ly * abs(np.cos(phi)))
+                half_across = 0.5 * (lx * abs(np.cos(phi)) + ly * abs(np.sin(phi)))
+                if abs(offset @ along) - half_along < FINGER_REACH and abs(offset @ across) - half_across < FINGER_HALF_WIDTH:
+                    clear[i] = False
+        return yaws[clear]
 
     def _push_block(self, color: str, direction: str) -> Iterator[np.ndarray]:
         block = self._block(color)
         half = self._half_extent(color, float(block.euler[2]))
         sign = 1.0 if direction == "right" else -1.0
         distance = min(self.rng.uniform(*PUSH_DISTANCE), max(self.push_room(color, direction), 0.0))
-        yield from self._push_x(color, sign * (distance + half[0] + 0.03 - 0.012))
+        yield from self._push_x(color, sign * (distance + half[0] + PUSH_FINGER_START - FINGER_HALF_THICKNESS))
         yield from self._move(self._cmd.pos - (sign * 0.02, 0.0, 0.0), drift=False, settle=False)
         yield from self._retreat_up()
 

@@ -3,14 +3,17 @@
 import numpy as np
 import pytest
 
+from gym_calvin import assets
 from gym_calvin.dataset import ACTION
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play_agent import (
+    FRONT_RISE_CLEARANCE,
     MAX_TARGET_LEAD,
     MAX_TARGET_TURN_LEAD,
     PUSH_MIN_ROOM,
     REACH_X,
     PlayAgent,
+    Waypoint,
     applicable_tasks,
     bounded_step,
     perform,
@@ -21,7 +24,12 @@ from gym_calvin.play_agent import (
     success_rates,
 )
 from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
-from gym_calvin.sequences import block_order, initial_scene_obs, initial_states
+from gym_calvin.sequences import (
+    BLOCK_HEIGHT,
+    block_order,
+    initial_scene_obs,
+    initial_states,
+)
 from gym_calvin.tasks import TASK_NAMES
 
 
@@ -168,7 +176,7 @@ def test_pushes_keep_clear_of_other_blocks_the_button_and_the_end_of_reach():
         # Left of the red block is the button (x -0.12 in D): too close for CALVIN's 0.1 m.
         assert agent.push_room("red", "left") < PUSH_MIN_ROOM
         assert not agent.feasible("push_red_block_left") and agent.feasible("push_red_block_right")
-        assert agent.feasible("rotate_red_block_left")  # only pushes are refused
+        assert agent.feasible("rotate_red_block_left")  # the blocks are far enough apart to grasp
         place(0.05, 0.30)
         assert agent.push_room("red", "right") == pytest.approx(room + 0.07)
         place(0.0, REACH_X + 0.02)  # beyond the reach: no push either way
@@ -195,3 +203,92 @@ def test_bounded_step_keeps_the_ik_target_near_a_blocked_hand():
     assert action[6] == -1.0
     up = bounded_step(np.r_[robot_obs[:3] + (0, 0, 0.05), robot_obs[3:6], 1.0], robot_obs, target, turned)
     assert rel_action(up, robot_obs)[2] == pytest.approx(1.0)
+
+
+def _reset_with(env: CalvinEnv, **where) -> None:
+    """Reset D's env from an initial state with the red and blue blocks on the table, blocks moved
+    onto the table at `where` (colour -> x, y, yaw), and `slider`/`drawer` joint values if given."""
+    start = next(s for s in initial_states() if s["red_block"] == s["blue_block"] == "table")
+    obs = initial_scene_obs(start, "D", np.random.default_rng(0))
+    order = block_order("D")
+    for key, value in where.items():
+        if key in ("slider", "drawer"):
+            obs[("slider", "drawer").index(key)] = value
+            continue
+        i = BLOCKS_START + BLOCK_DIM * order.index(key)
+        x, y, yaw = value
+        obs[i : i + 3] = x, y, assets.DESK_TOP_Z + BLOCK_HEIGHT / 2
+        obs[i + 5] = yaw
+    env.reset(seed=0, options={"scene_obs": obs})
+
+
+def test_grasps_from_above_keep_the_open_fingers_off_a_neighbouring_block():
+    # In D the blue block is a 4 cm cube, the red one 5.6 cm long: with yaw pi/2 its 4 cm side,
+    # which the fingers close across, lies along world x.
+    env = CalvinEnv(scene="D", task="lift_red_block_table", obs_type="state")
+    try:
+        agent = PlayAgent(env, np.random.default_rng(0))
+        far = (-0.3, -0.05, 0.0)  # the pink block, out of the way
+        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.11, -0.12, np.pi / 2), pink=far)
+        # The fingers close along (sin yaw, -cos yaw): only yaws 0 and pi (fingers along y) clear
+        # the cube's neighbour along x; the red block can only be grasped along x, into the cube.
+        yaws = agent._clear_grasp_yaws("blue")
+        np.testing.assert_allclose(np.abs(np.sin(yaws)), 0.0, atol=1e-6)
+        assert len(yaws) == 2 and agent.feasible("lift_blue_block_table")
+        assert not agent._clear_grasp_yaws("red").size
+        assert not agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
+        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.25, -0.12, np.pi / 2), pink=far)
+        assert len(agent._clear_grasp_yaws("red")) == 2 and len(agent._clear_grasp_yaws("blue")) == 4
+        assert agent.feasible("lift_red_block_table") and agent.feasible("rotate_red_block_left")
+        _reset_with(env, red=(REACH_X + 0.02, -0.12, np.pi / 2), blue=(0.05, -0.12, np.pi / 2), pink=far)
+        assert agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
+    finally:
+        env.close()
+
+
+def test_a_push_needs_room_for_the_fingers_behind_the_block():
+    env = CalvinEnv(scene="D", task="push_blue_block_right", obs_type="state")
+    try:
+        agent = PlayAgent(env, np.random.default_rng(0))
+        far = (-0.3, -0.05, 0.0)
+        _reset_with(env, red=(0.0, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
+        assert agent.push_room("blue", "right") == 0.0  # the red block is where the fingers come down
+        assert agent.push_room("blue", "left") < PUSH_MIN_ROOM  # and in the way
+        _reset_with(env, red=(-0.05, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
+        assert agent.push_room("blue", "right") > PUSH_MIN_ROOM
+    finally:
+        env.close()
+
+
+def test_drawer_and_door_moves_need_calvins_threshold_of_travel():
+    env = CalvinEnv(scene="D", task="open_drawer", obs_type="state")
+    try:
+        agent = PlayAgent(env, np.random.default_rng(0))
+        _reset_with(env, drawer=0.11, slider=0.14)  # half way: neither way has 0.12 m / 0.15 m left
+        assert not any(agent.feasible(t) for t in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"))
+        _reset_with(env, drawer=0.0, slider=0.0)
+        assert agent.feasible("open_drawer") and agent.feasible("move_slider_left")
+        assert not agent.feasible("close_drawer") and not agent.feasible("move_slider_right")
+        _reset_with(env, drawer=assets.DRAWER_UPPER, slider=env.tabletop.layout.slide_upper)
+        assert agent.feasible("close_drawer") and agent.feasible("move_slider_right")
+    finally:
+        env.close()
+
+
+def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it():
+    env = CalvinEnv(scene="D", task="open_drawer", obs_type="state")
+    try:
+        env.reset(seed=0)
+        agent = PlayAgent(env, np.random.default_rng(0))
+        rotation = agent._measured().rotation
+        agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
+        path = np.array([a[:3] for a in agent._move((0.1, -0.1, 0.55), settle=False)])
+        height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
+        over_desk = path[:, 1] > -assets.DESK_HALF_Y
+        assert over_desk.any() and np.all(path[over_desk, 2] > height - 0.01)  # the drift is millimetres
+        np.testing.assert_allclose(path[-1], (0.1, -0.1, 0.55), atol=0.01)
+        agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
+        low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
+        assert low[:, 2].max() < 0.38
+    finally:
+        env.close()
