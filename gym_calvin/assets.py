@@ -29,6 +29,7 @@ DRAWER_Z = (0.295, 0.405)
 DRAWER_FLOOR_TOP_Z = 0.342
 DRAWER_WIDTH = 0.45
 DOOR_Z = (0.425, 0.685)
+DOOR_Y = (0.0, 0.02)  # our design: the sliding door runs in front of the cabinet
 BUTTON_TOP_Z = 0.487
 BUTTON_FOOTPRINT = 0.07
 BUTTON_Y = -0.12
@@ -186,7 +187,7 @@ def desk_parts(layout: SceneLayout) -> tuple[tuple[Box, ...], tuple[Part, ...]]:
     top_lo = DESK_TOP_Z - DESK_TOP_THICKNESS
     shelf_lo, shelf_hi = layout.shelf_x
     wall = 0.02  # our design: thickness of the cabinet walls
-    door_y = (0.0, 0.02)  # our design: the door runs in front of the cabinet
+    door_y = DOOR_Y
     cab_lo, cab_hi = shelf_lo - wall, shelf_hi + wall
     # The switch tower fills the back of the desk beside the cabinet.
     if layout.switch_xyz[0] > 0:

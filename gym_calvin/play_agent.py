@@ -46,7 +46,7 @@ from gym_calvin.sequences import (
     next_state,
     symbolic_state,
 )
-from gym_calvin.state import BLOCK_COLORS, DESK, DRAWER, SLIDE_DOOR, SWITCH
+from gym_calvin.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, SLIDE_DOOR, SWITCH
 from gym_calvin.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, TASK_NAMES, is_task_done
 
 OPEN, CLOSE = 1.0, -1.0
@@ -82,6 +82,7 @@ LIFT_HEIGHT = {"table": (0.08, 0.14), "slider": (0.045, 0.06), "drawer": (0.13, 
 CABINET_GRASP_TILT = (0.88, 1.0)  # rad the tool leans into the cabinet to grasp (more: the forearm hits the desk)
 CABINET_PLACE_TILT = (0.95, 1.15)  # and to place a held block
 CABINET_BACK_OFF = 0.09  # tool y in front of a cabinet slot before reaching in
+CABINET_CROSS_AHEAD = 0.08  # and further in front while crossing to it with a held block
 CABINET_REACH = (0.09, 0.12)  # the last stretch into the cabinet, along the tool's heading
 CABINET_GRASP_SHORT = (0.012, 0.02)  # grasp this far in front of a shelf block's centre
 CABINET_GRASP_SIDE = 0.016  # and at most this far beside it along x, clear of the walls
@@ -90,7 +91,7 @@ CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cab
 CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
 PUSH_IN_TILT = (0.3, 0.45)  # and while pushing a block off the desk's front edge into the drawer
-SWITCH_YAW = 0.0  # fingers close along the switch's axis
+SWITCH_YAW = 0.0  # fingers close along the switch's axis (or at SWITCH_YAW + pi: the hand is symmetric)
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
 FINGER_HALF_THICKNESS = 0.012  # closed fingers, half their extent along the finger axis
 PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
@@ -539,6 +540,8 @@ class PlayAgent:
             return self.push_room(words[1], words[3]) >= PUSH_MIN_ROOM
         if words[0] == "rotate":
             return self._block(words[1]).pos[0] <= REACH_X and bool(self._clear_grasp_yaws(words[1]).size)
+        if task == "unstack_block":
+            return self._unstack_color() is not None
         if task.startswith("lift") and words[3] == "table":
             return bool(self._clear_grasp_yaws(words[1]).size)
         if task in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"):
@@ -615,11 +618,12 @@ class PlayAgent:
         yield from self._move(self._cmd.pos + (side * 0.02, -self.rng.uniform(0.05, 0.09), 0.02), settle=False)
 
     def _approach_front(self, pregrasp: np.ndarray, rotation: Rotation, back: float = 0.05,
-                        ahead: float = 0.05) -> Iterator[np.ndarray]:
+                        ahead: float = 0.05, gripper: float | None = OPEN) -> Iterator[np.ndarray]:
         """Cross to `pregrasp`'s x in front of it (at least `back` in front of the hand's y and
-        `ahead` in front of the pregrasp's), turning to `rotation` on the way, then come to it."""
+        `ahead` in front of the pregrasp's), turning to `rotation` and setting `gripper` (None:
+        as it is) on the way, then come to it."""
         via = np.array([pregrasp[0], min(self._cmd.pos[1] - back, pregrasp[1] - ahead), max(pregrasp[2], self._cmd.pos[2])])
-        yield from self._move(via, rotation, OPEN, settle=False)
+        yield from self._move(via, rotation, gripper, settle=False)
         yield from self._move(pregrasp)
 
     def _open_drawer(self) -> Iterator[np.ndarray]:
@@ -674,7 +678,7 @@ class PlayAgent:
         # The rail's normal, toward the rail: perpendicular to the switch axis (0, 0.5, 0.866).
         _, ay, az = assets.SWITCH_AXIS
         tilt = float(np.arctan2(az, ay))  # tool z = (0, sin tilt, -cos tilt) = (0, az, -ay)
-        rotation = tool_rotation(SWITCH_YAW + self.rng.normal(0.0, 0.04), tilt + self.rng.normal(0.0, 0.04))
+        rotation = self._nearer_grip(tool_rotation(SWITCH_YAW + self.rng.normal(0.0, 0.04), tilt + self.rng.normal(0.0, 0.04)))
         normal = np.array([0.0, az, -ay])
         depth = self.rng.uniform(*SWITCH_GRIP_DEPTH)
         grasp = switch + (depth - FINGERTIP_BELOW_TCP) * normal + (self.rng.normal(0.0, 0.002), 0.0, 0.0)
@@ -687,6 +691,14 @@ class PlayAgent:
         yield from self._move(moved, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(OPEN)
         yield from self._move(self._cmd.pos - self.rng.uniform(0.05, 0.08) * normal, settle=False)
+
+    def _nearer_grip(self, rotation: Rotation) -> Rotation:
+        """`rotation` or the same grip with the hand turned half round its axis, whichever is the
+        smaller turn from the commanded pose (a turn of nearly a full half turn towards a tilted
+        grip ran the wrist into its limit, and the arm gave up position to turn)."""
+        flipped = rotation * Rotation.from_euler("z", np.pi)
+        current = self._cmd.rotation
+        return min((rotation, flipped), key=lambda r: (r * current.inv()).magnitude())
 
     def _held_offset(self, color: str) -> np.ndarray:
         """Held block centre minus the tool-centre point."""
@@ -726,7 +738,9 @@ class PlayAgent:
         rotation = tool_rotation(tool_yaw(self._cmd.rotation), tilt)
         target = np.array([x, y, z]) - offset
         front = target + (0.0, -CABINET_BACK_OFF - self.rng.uniform(0.0, 0.04), self.rng.uniform(0.02, 0.05))
-        yield from self._move(front, rotation)
+        # Cross well in front of the door: the leaning hand carries the block ahead of the tool,
+        # and along the door's face it caught the handle and dragged the door along.
+        yield from self._approach_front(front, rotation, back=0.0, ahead=CABINET_CROSS_AHEAD, gripper=None)
         offset = self._held_offset(color)
         target = np.array([x, y, z]) - offset
         yield from self._move(target, drift=False, speed_range=CONTACT_SPEED_RANGE)
@@ -763,12 +777,26 @@ class PlayAgent:
                 return spot
         return spot
 
-    def _unstack(self) -> Iterator[np.ndarray]:
+    def _unstack_color(self) -> str | None:
+        """The top block of a stack the agent can take off: on blocks only (CALVIN's unstack
+        oracle needs that: a stack in the drawer or against the button does not count), within
+        reach and in front of the cabinet (the hand comes from above)."""
         state = self.env.scene_state()
-        tops = [c for c in BLOCK_COLORS if sequences.block_place(state, c, self.env.scene) == "stacked_top"]
-        if not tops:
+        for color in BLOCK_COLORS:
+            block = state.blocks[color]
+            if (
+                sequences.block_place(state, color, self.env.scene) == "stacked_top"
+                and block.contacts <= set(BLOCK_PARTS)
+                and block.pos[0] <= REACH_X
+                and block.pos[1] < assets.DOOR_Y[0] - CABINET_BACK_OFF / 2
+            ):
+                return color
+        return None
+
+    def _unstack(self) -> Iterator[np.ndarray]:
+        color = self._unstack_color()
+        if color is None:
             return
-        color = tops[0]
         yield from self._grasp_from_above(color)
         yield from self._move(self._cmd.pos + (0.0, 0.0, self.rng.uniform(0.06, 0.1)), drift=False)
         others = [b.pos for c, b in self.env.scene_state().blocks.items() if c != color]

@@ -41,7 +41,6 @@ from .encoders import (
     ClipImageTower,
     ClipTextTower,
     FrozenEncoder,
-    FrozenTowerTokens,
     ResNetImageEncoder,
     SentenceTower,
     StateTokenizer,

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from gym_calvin import assets
 from gym_calvin.dataset import ACTION
@@ -22,6 +23,7 @@ from gym_calvin.play_agent import (
     play_tasks,
     rel_action,
     success_rates,
+    tool_rotation,
 )
 from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
 from gym_calvin.sequences import (
@@ -290,5 +292,71 @@ def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it():
         agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
         low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
         assert low[:, 2].max() < 0.38
+    finally:
+        env.close()
+
+
+def test_switch_grips_take_the_smaller_of_the_two_symmetric_turns():
+    env = CalvinEnv(scene="D", task="turn_on_lightbulb", obs_type="state")
+    try:
+        env.reset(seed=0)
+        agent = PlayAgent(env, np.random.default_rng(0))
+        tilt = 1.0
+        grip = tool_rotation(0.0, tilt)
+        for yaw, expect_flip in ((0.3, False), (np.pi - 0.3, True)):
+            agent._cmd = Waypoint(np.zeros(3), tool_rotation(yaw, 0.2), 1.0)
+            chosen = agent._nearer_grip(grip)
+            flipped = grip * Rotation.from_euler("z", np.pi)
+            # Either way the fingers close along the same axis: the hand is symmetric about it.
+            np.testing.assert_allclose(np.abs(chosen.as_matrix()[:, 1] @ grip.as_matrix()[:, 1]), 1.0, atol=1e-9)
+            np.testing.assert_allclose(chosen.as_matrix()[:, 2], grip.as_matrix()[:, 2], atol=1e-9)
+            expected = flipped if expect_flip else grip
+            assert (chosen * expected.inv()).magnitude() < 1e-9
+            assert (chosen * agent._cmd.rotation.inv()).magnitude() < np.pi / 2
+    finally:
+        env.close()
+
+
+def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_the_cabinet():
+    env = CalvinEnv(scene="D", task="unstack_block", obs_type="state")
+    try:
+        agent = PlayAgent(env, np.random.default_rng(0))
+        far = (-0.3, -0.05, 0.0)
+
+        def stack(x: float, y: float) -> None:
+            _reset_with(env, red=(x, y, np.pi / 2), pink=far)
+            obs = env.scene_obs()
+            i = BLOCKS_START + BLOCK_DIM * block_order("D").index("blue")
+            obs[i : i + 6] = x, y, assets.DESK_TOP_Z + 1.5 * BLOCK_HEIGHT + 0.001, 0.0, 0.0, np.pi / 2
+            env.reset(seed=0, options={"scene_obs": obs})
+
+        stack(0.05, -0.12)
+        assert agent._unstack_color() == "blue" and agent.feasible("unstack_block")
+        stack(REACH_X + 0.03, -0.12)  # beyond the reach of a grasp from above
+        assert agent._unstack_color() is None and not agent.feasible("unstack_block")
+        stack(0.05, assets.DOOR_Y[0] - 0.02)  # against the cabinet: the hand would come down on it
+        assert agent._unstack_color() is None
+        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.2, -0.12, np.pi / 2), pink=far)
+        assert agent._unstack_color() is None  # no stack at all
+    finally:
+        env.close()
+
+
+def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked():
+    env = CalvinEnv(scene="D", task="place_in_slider", obs_type="state")
+    try:
+        env.reset(seed=0)
+        agent = PlayAgent(env, np.random.default_rng(0))
+        rotation = agent._measured().rotation
+        agent._cmd = Waypoint(np.array([0.2, -0.15, 0.55]), rotation, -1.0)  # holding a block
+        target = np.array([-0.1, -0.05, 0.6])
+        path = np.array(list(agent._approach_front(target, rotation, back=0.0, ahead=0.08, gripper=None)))
+        assert np.all(path[:, 6] == -1.0)  # still closed
+        # The hand crosses 8 cm in front of the target and only then comes to it.
+        crossing = path[:, 0] > target[0] + 0.01
+        assert crossing.any() and np.all(path[crossing, 1] < target[1] - 0.08 + 0.01)
+        np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
+        agent._cmd = Waypoint(np.array([0.2, -0.15, 0.55]), rotation, -1.0)
+        assert list(agent._approach_front(target, rotation))[-1][6] == 1.0  # by default it opens
     finally:
         env.close()
