@@ -11,9 +11,11 @@ Sparse language as in CALVIN: a completed task can get a 64-frame window ending 
 frame that shows it done, labelled with a random training paraphrase. The generator keeps the
 windows written at f per frame written (--labelled-fraction, default CALVIN D's 5,124 windows over
 512,077 frames): after each episode it labels as many of the episode's completions, chosen at
-random, as that running count asks for, or every one when the agent has completed fewer. To
-balance the tasks as CALVIN's windows are, the play loop draws each next task with weights that
-favour the tasks completed least so far (updated between rounds of 8 episodes).
+random, as that running count asks for (allowed to run up to 5,000 frames' worth ahead while that
+many frames are still to come, so that a burst of completions is not lost to a later lull), or every
+one when the agent has completed fewer. To balance the tasks as CALVIN's windows are, the play loop
+draws each next task with weights that favour the tasks completed least so far (updated between
+rounds of 8 episodes).
 
 Writing is all or nothing (`PlayDatasetWriter`): an interrupted run leaves no dataset at
 --output-root, and re-running starts again from scratch (the data is the same for the same seed
@@ -43,6 +45,9 @@ DEFAULT_EPISODE_LENGTH = 1000  # our design: frames per play episode
 # round of this many episodes (a fixed number, so the data do not depend on --workers).
 ROUND_EPISODES = 8
 MAX_TASK_WEIGHT = 8.0
+# Our design: labels may run ahead of --labelled-fraction by this many frames' worth of windows
+# while at least as many frames are still to come (`windows_wanted`).
+LEAD_FRAMES = 5000
 
 
 def generate(
@@ -102,12 +107,13 @@ def generate(
                             continue
                         for i in range(episode.num_frames):
                             writer.add_frame({key: values[i] for key, values in episode.frames.items()})
-                        wanted = round(labelled_fraction * (frames + episode.num_frames)) - writer.num_windows
-                        writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
-                        frames += episode.num_frames
-                        completed_tasks.update(task for _, task in episode.completed)
                         step = episode.num_frames if num_frames is not None else 1
                         done += step
+                        frames += episode.num_frames
+                        to_come = (target - done) * (1 if num_frames is not None else episode_length)
+                        wanted = windows_wanted(labelled_fraction, frames, to_come, writer.num_windows)
+                        writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
+                        completed_tasks.update(task for _, task in episode.completed)
                         bar.update(step)
                         bar.set_postfix(windows=writer.num_windows)
     finally:
@@ -128,6 +134,17 @@ def task_weights(completed: Counter[str]) -> dict[str, float]:
         task: float(np.clip((mean + 1) / (completed[task] + 1), 1 / MAX_TASK_WEIGHT, MAX_TASK_WEIGHT))
         for task in TASK_NAMES
     }
+
+
+def windows_wanted(labelled_fraction: float, frames: int, frames_to_come: int, windows: int) -> int:
+    """How many of its completions to label in the episode that brings the dataset to `frames`,
+    `windows` written before it and about `frames_to_come` still to be generated: enough to keep
+    up `labelled_fraction` windows per frame, and up to LEAD_FRAMES' worth of windows more while
+    that many frames are still to come. Completions come in bursts: without the lead, a burst early
+    on would be dropped and a lull later never made up (a run with more completions than its asked
+    windows ended 1.3% short); the lead closes to none by the last episode."""
+    lead = labelled_fraction * min(frames_to_come, LEAD_FRAMES)
+    return round(labelled_fraction * frames + lead) - windows
 
 
 def choose_windows(windows: list[LanguageWindow], wanted: int, rng: np.random.Generator) -> list[LanguageWindow]:

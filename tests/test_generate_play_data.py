@@ -105,6 +105,27 @@ def test_windows_are_chosen_to_keep_up_the_asked_density(script):
     assert set(counts) == {70, 150, 260, 400} and min(counts.values()) > 400
 
 
+def test_a_burst_of_completions_makes_up_for_a_later_lull(script):
+    # 20 episodes of 1000 frames at 0.01 windows per frame: 15 completions each in the first 10,
+    # 6 in the last 10; 210 completions for 200 asked windows.
+    f, length, completions = 0.01, 1000, [15] * 10 + [6] * 10
+    windows, written = 0, []
+    for i, done in enumerate(completions, start=1):
+        to_come = (len(completions) - i) * length
+        wanted = script.windows_wanted(f, i * length, to_come, windows)
+        windows += min(max(wanted, 0), done)
+        written.append(windows)
+        # Never more than LEAD_FRAMES' worth of windows ahead of the asked density.
+        assert windows <= round(f * (i * length + min(to_come, script.LEAD_FRAMES)))
+    assert windows == 200  # the asked density exactly, where the greedy count ends 40 short
+    greedy = 0
+    for i, done in enumerate(completions, start=1):
+        greedy += min(max(round(f * i * length) - greedy, 0), done)
+    assert greedy == 160
+    # With nothing still to come there is no lead: the running count alone.
+    assert script.windows_wanted(f, 5000, 0, 45) == 5
+
+
 def test_task_weights_favour_the_tasks_completed_least(script):
     assert set(script.task_weights(Counter()).values()) == {1.0}  # nothing done yet: uniform
     counts = Counter({task: 10 for task in TASK_NAMES})
