@@ -108,13 +108,14 @@ REACH_X = 0.345
 PUSH_CLEARANCE = 0.01  # pushed blocks stop this far short of another block or the button
 PUSH_MIN_ROOM = 0.11  # a push needs this much room: CALVIN's 0.1 m and a margin
 PUSH_FINGER_START = 0.03  # the closed fingers come down this far behind the pushed block's face
+STACK_CABINET_CLEARANCE = 0.045  # stacks are taken apart only this far in front of the cabinet's door
 # Open fingers reach this far from the grasp centre along the finger axis (pad at 0.04, finger
 # body and a margin), and this far across it: a block there is in the way of a grasp from above.
 FINGER_REACH = 0.065
 FINGER_HALF_WIDTH = 0.015
-# The drawer and the sliding door are pushed or pulled to within this of their limits; a move
-# needs CALVIN's threshold plus JOINT_MARGIN of travel (a drawer left at 0.11 by a bump can be
-# neither opened nor closed by 0.12).
+# The sliding door is moved, and the drawer pulled open, to at most within this of their limits
+# (the drawer is pushed fully shut); a move needs CALVIN's threshold plus JOINT_MARGIN of travel
+# (a drawer left at 0.11 by a bump can be neither opened nor closed by 0.12).
 JOINT_END_MARGIN = 0.005
 JOINT_MARGIN = 0.01
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
@@ -455,7 +456,7 @@ class PlayAgent:
             target = left_max - self.rng.uniform(*UNCOVER_MARGIN)
         else:
             target = right_min + self.rng.uniform(*UNCOVER_MARGIN)
-        yield from self._slide_door_to(float(np.clip(target, 0.005, self.layout.slide_upper - 0.005)))
+        yield from self._slide_door_to(float(np.clip(target, JOINT_END_MARGIN, self.layout.slide_upper - JOINT_END_MARGIN)))
 
     def _grasp_in_cabinet(self, color: str) -> Iterator[np.ndarray]:
         """Lean in straight from the front, fingers level along x, and close on the block's front
@@ -593,9 +594,9 @@ class PlayAgent:
     def _move_slider(self, direction: str) -> Iterator[np.ndarray]:
         slider = self.env.scene_state().slider
         if direction == "left":
-            target = min(self.layout.slide_upper - 0.005, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
+            target = min(self.layout.slide_upper - JOINT_END_MARGIN, slider + self.rng.uniform(*SLIDER_TARGET_MOVE))
         else:
-            target = max(0.005, slider - self.rng.uniform(*SLIDER_TARGET_MOVE))
+            target = max(JOINT_END_MARGIN, slider - self.rng.uniform(*SLIDER_TARGET_MOVE))
         yield from self._slide_door_to(target)
 
     def _slide_door_to(self, target: float) -> Iterator[np.ndarray]:
@@ -630,7 +631,7 @@ class PlayAgent:
         """Grasp the handle from the front, fingers closing vertically, and pull."""
         handle, size = self._part_box(DRAWER, pick=lambda box: box.center[1])
         drawer = self.env.scene_state().drawer
-        target = min(assets.DRAWER_UPPER - 0.005, drawer + self.rng.uniform(*DRAWER_TARGET_MOVE))
+        target = min(assets.DRAWER_UPPER - JOINT_END_MARGIN, drawer + self.rng.uniform(*DRAWER_TARGET_MOVE))
         up = self.rng.choice([-1.0, 1.0])
         rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", self.rng.normal(0.0, 0.05))
         front_y = handle[1] - size[1] / 2
@@ -778,9 +779,10 @@ class PlayAgent:
         return spot
 
     def _unstack_color(self) -> str | None:
-        """The top block of a stack the agent can take off: on blocks only (CALVIN's unstack
-        oracle needs that: a stack in the drawer or against the button does not count), within
-        reach and in front of the cabinet (the hand comes from above)."""
+        """The top block of a stack the agent can take off: one touching blocks only (CALVIN's
+        unstack oracle needs that: a top block also against the button does not count), within
+        REACH_X as for pushes and rotations, and STACK_CABINET_CLEARANCE in front of the cabinet's
+        door (the hand comes down from above)."""
         state = self.env.scene_state()
         for color in BLOCK_COLORS:
             block = state.blocks[color]
@@ -788,7 +790,7 @@ class PlayAgent:
                 sequences.block_place(state, color, self.env.scene) == "stacked_top"
                 and block.contacts <= set(BLOCK_PARTS)
                 and block.pos[0] <= REACH_X
-                and block.pos[1] < assets.DOOR_Y[0] - CABINET_BACK_OFF / 2
+                and block.pos[1] < assets.DOOR_Y[0] - STACK_CABINET_CLEARANCE
             ):
                 return color
         return None

@@ -110,7 +110,8 @@ def generate(
                         step = episode.num_frames if num_frames is not None else 1
                         done += step
                         frames += episode.num_frames
-                        to_come = (target - done) * (1 if num_frames is not None else episode_length)
+                        # Frames still to come: exact when counting frames; else the mean episode so far.
+                        to_come = target - done if num_frames is not None else (target - done) * frames // done
                         wanted = windows_wanted(labelled_fraction, frames, to_come, writer.num_windows)
                         writer.save_episode(windows=choose_windows(episode.windows, wanted, label_rng))
                         completed_tasks.update(task for _, task in episode.completed)
@@ -142,7 +143,9 @@ def windows_wanted(labelled_fraction: float, frames: int, frames_to_come: int, w
     up `labelled_fraction` windows per frame, and up to LEAD_FRAMES' worth of windows more while
     that many frames are still to come. Completions come in bursts: without the lead, a burst early
     on would be dropped and a lull later never made up (a run with more completions than its asked
-    windows ended 1.3% short); the lead closes to none by the last episode."""
+    windows ended 1.3% short); the lead closes to none by the last episode. (With --num-episodes
+    the frames to come are estimated from the mean episode so far: a last episode shorter than
+    that can leave its shortfall's worth of windows above the asked density.)"""
     lead = labelled_fraction * min(frames_to_come, LEAD_FRAMES)
     return round(labelled_fraction * frames + lead) - windows
 

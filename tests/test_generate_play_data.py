@@ -10,16 +10,20 @@ from script_loader import load_script
 
 from gym_calvin.dataset import (
     ABSOLUTE_ACTION,
+    ABSOLUTE_ACTION_NAMES,
     ACTION,
+    ACTION_NAMES,
     ENVIRONMENT_STATE,
+    ENVIRONMENT_STATE_NAMES,
     GRIPPER_IMAGE,
     STATE,
+    STATE_NAMES,
     STATIC_IMAGE,
     LanguageWindow,
     read_language_annotations,
 )
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.play_agent import WINDOW_LENGTH
+from gym_calvin.play_agent import WINDOW_LENGTH, PlayEpisode
 from gym_calvin.tasks import TASK_NAMES
 
 
@@ -109,21 +113,48 @@ def test_a_burst_of_completions_makes_up_for_a_later_lull(script):
     # 20 episodes of 1000 frames at 0.01 windows per frame: 15 completions each in the first 10,
     # 6 in the last 10; 210 completions for 200 asked windows.
     f, length, completions = 0.01, 1000, [15] * 10 + [6] * 10
-    windows, written = 0, []
+    windows = greedy = 0
     for i, done in enumerate(completions, start=1):
         to_come = (len(completions) - i) * length
-        wanted = script.windows_wanted(f, i * length, to_come, windows)
-        windows += min(max(wanted, 0), done)
-        written.append(windows)
-        # Never more than LEAD_FRAMES' worth of windows ahead of the asked density.
-        assert windows <= round(f * (i * length + min(to_come, script.LEAD_FRAMES)))
-    assert windows == 200  # the asked density exactly, where the greedy count ends 40 short
-    greedy = 0
-    for i, done in enumerate(completions, start=1):
+        windows += min(max(script.windows_wanted(f, i * length, to_come, windows), 0), done)
         greedy += min(max(round(f * i * length) - greedy, 0), done)
+        if i == 10:  # the burst is labelled up to LEAD_FRAMES' worth of windows ahead
+            assert windows == round(f * (10 * length + script.LEAD_FRAMES)) == 150
+    assert windows == 200  # the asked density exactly, where the greedy count ends 40 short
     assert greedy == 160
     # With nothing still to come there is no lead: the running count alone.
     assert script.windows_wanted(f, 5000, 0, 45) == 5
+
+
+def fake_play_episodes(completions: list[int], length: int):
+    """A stand-in for play_episode_job: episode i has `length` frames and completions[i] tasks."""
+    played = iter(completions)
+
+    def play(job):
+        frames = {key: np.zeros((length, len(names)), np.float32) for key, names in (
+            (STATE, STATE_NAMES), (ENVIRONMENT_STATE, ENVIRONMENT_STATE_NAMES),
+            (ACTION, ACTION_NAMES), (ABSOLUTE_ACTION, ABSOLUTE_ACTION_NAMES))}
+        ends = np.linspace(70, length - 1, next(played), dtype=int)
+        windows = [LanguageWindow(end - 63, end, "open_drawer", "pull the drawer open") for end in ends]
+        return PlayEpisode(frames, windows, [(int(end), "open_drawer") for end in ends])
+
+    return play
+
+
+@pytest.mark.parametrize("size", ["--num-frames", "--num-episodes"])
+def test_generator_labels_the_asked_density_when_completions_come_in_bursts(script, tmp_path, monkeypatch, size):
+    # 12 episodes of 200 frames: 5 completions in each of the first 6, 1 in each of the last 6; at
+    # 0.01 per frame the 2,400 frames ask for 24 windows (the greedy count labels 6 x 2 + 6 x 1 = 18).
+    # All 2,400 frames are within LEAD_FRAMES: the burst is labelled until the asked 24 are reached.
+    monkeypatch.setattr(script, "play_episode_job", fake_play_episodes([5] * 6 + [1] * 6, 200))
+    root = tmp_path / "play"
+    script.generate(root, "test/play", num_frames=2400 if size == "--num-frames" else None,
+                    num_episodes=12 if size == "--num-episodes" else None, episode_length=200,
+                    labelled_fraction=0.01, cameras=False, progress=False)
+    windows = read_language_annotations(root)
+    assert len(windows) == 24
+    per_episode = windows["episode_index"].value_counts().reindex(range(12), fill_value=0).tolist()
+    assert per_episode == [5, 5, 5, 5, 4] + [0] * 7
 
 
 def test_task_weights_favour_the_tasks_completed_least(script):

@@ -286,8 +286,10 @@ def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it():
         agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
         path = np.array([a[:3] for a in agent._move((0.1, -0.1, 0.55), settle=False)])
         height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
-        over_desk = path[:, 1] > -assets.DESK_HALF_Y
-        assert over_desk.any() and np.all(path[over_desk, 2] > height - 0.01)  # the drift is millimetres
+        # It rises straight up to the clearance height before moving towards the desk (the straight
+        # line would be 0.2 m closer to it by then); the drift is millimetres.
+        below = path[:, 2] < height - 0.01
+        assert below.any() and np.all(np.abs(path[below, :2] - (0.1, -0.45)) < 0.01)
         np.testing.assert_allclose(path[-1], (0.1, -0.1, 0.55), atol=0.01)
         agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
         low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
@@ -332,9 +334,12 @@ def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_
 
         stack(0.05, -0.12)
         assert agent._unstack_color() == "blue" and agent.feasible("unstack_block")
-        stack(REACH_X + 0.03, -0.12)  # beyond the reach of a grasp from above
+        stack(REACH_X + 0.03, -0.12)  # beyond REACH_X
         assert agent._unstack_color() is None and not agent.feasible("unstack_block")
         stack(0.05, assets.DOOR_Y[0] - 0.02)  # against the cabinet: the hand would come down on it
+        assert agent._unstack_color() is None
+        stack(-0.08, -0.12)  # against the button (x -0.12 in D): CALVIN's oracle would not count it
+        assert "button" in env.scene_state().blocks["blue"].contacts
         assert agent._unstack_color() is None
         _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.2, -0.12, np.pi / 2), pink=far)
         assert agent._unstack_color() is None  # no stack at all
@@ -348,15 +353,16 @@ def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked():
         env.reset(seed=0)
         agent = PlayAgent(env, np.random.default_rng(0))
         rotation = agent._measured().rotation
-        agent._cmd = Waypoint(np.array([0.2, -0.15, 0.55]), rotation, -1.0)  # holding a block
+        # Holding a block, level with the target: the straight line would run along the door.
+        agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
         target = np.array([-0.1, -0.05, 0.6])
         path = np.array(list(agent._approach_front(target, rotation, back=0.0, ahead=0.08, gripper=None)))
         assert np.all(path[:, 6] == -1.0)  # still closed
-        # The hand crosses 8 cm in front of the target and only then comes to it.
-        crossing = path[:, 0] > target[0] + 0.01
-        assert crossing.any() and np.all(path[crossing, 1] < target[1] - 0.08 + 0.01)
+        # The hand goes to 8 cm in front of the target, at the target's x, and only then comes to it.
+        front = int(np.argmin(path[:, 1]))
+        np.testing.assert_allclose(path[front, :2], (target[0], target[1] - 0.08), atol=0.01)
         np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
-        agent._cmd = Waypoint(np.array([0.2, -0.15, 0.55]), rotation, -1.0)
+        agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
         assert list(agent._approach_front(target, rotation))[-1][6] == 1.0  # by default it opens
     finally:
         env.close()
