@@ -187,7 +187,6 @@ def desk_parts(layout: SceneLayout) -> tuple[tuple[Box, ...], tuple[Part, ...]]:
     top_lo = DESK_TOP_Z - DESK_TOP_THICKNESS
     shelf_lo, shelf_hi = layout.shelf_x
     wall = 0.02  # our design: thickness of the cabinet walls
-    door_y = DOOR_Y
     cab_lo, cab_hi = shelf_lo - wall, shelf_hi + wall
     # The switch tower fills the back of the desk beside the cabinet.
     if layout.switch_xyz[0] > 0:
@@ -204,17 +203,17 @@ def desk_parts(layout: SceneLayout) -> tuple[tuple[Box, ...], tuple[Part, ...]]:
     drawer_box_z = (DRAWER_Z[0] - 0.02, DRAWER_Z[1] + 0.005)
     base = (
         # Desk top: in front of the cabinet over the full width, behind it only beside the shelf.
-        box_between((-DESK_HALF_X, -DESK_HALF_Y, top_lo), (DESK_HALF_X, door_y[0], DESK_TOP_Z), wood),
-        box_between((-DESK_HALF_X, door_y[0], top_lo), (shelf_lo, DESK_HALF_Y, DESK_TOP_Z), wood),
-        box_between((shelf_hi, door_y[0], top_lo), (DESK_HALF_X, DESK_HALF_Y, DESK_TOP_Z), wood),
+        box_between((-DESK_HALF_X, -DESK_HALF_Y, top_lo), (DESK_HALF_X, DOOR_Y[0], DESK_TOP_Z), wood),
+        box_between((-DESK_HALF_X, DOOR_Y[0], top_lo), (shelf_lo, DESK_HALF_Y, DESK_TOP_Z), wood),
+        box_between((shelf_hi, DOOR_Y[0], top_lo), (DESK_HALF_X, DESK_HALF_Y, DESK_TOP_Z), wood),
         # Drawer housing: two sides under the desk top.
         box_between((drawer_lo - 0.02, -DESK_HALF_Y, drawer_box_z[0]), (drawer_lo, DESK_HALF_Y, top_lo), wood),
         box_between((drawer_hi, -DESK_HALF_Y, drawer_box_z[0]), (drawer_hi + 0.02, DESK_HALF_Y, top_lo), wood),
         # Cabinet: side walls, back wall and top.
-        box_between((cab_lo, door_y[1], DESK_TOP_Z), (shelf_lo, DESK_HALF_Y, CABINET_TOP_Z), wood),
-        box_between((shelf_hi, door_y[1], DESK_TOP_Z), (cab_hi, DESK_HALF_Y, CABINET_TOP_Z), wood),
+        box_between((cab_lo, DOOR_Y[1], DESK_TOP_Z), (shelf_lo, DESK_HALF_Y, CABINET_TOP_Z), wood),
+        box_between((shelf_hi, DOOR_Y[1], DESK_TOP_Z), (cab_hi, DESK_HALF_Y, CABINET_TOP_Z), wood),
         box_between((shelf_lo, DESK_HALF_Y - wall, SHELF_TOP_Z), (shelf_hi, DESK_HALF_Y, CABINET_TOP_Z), wood),
-        box_between((cab_lo, door_y[1], CABINET_TOP_Z - wall), (cab_hi, DESK_HALF_Y, CABINET_TOP_Z), wood),
+        box_between((cab_lo, DOOR_Y[1], CABINET_TOP_Z - wall), (cab_hi, DESK_HALF_Y, CABINET_TOP_Z), wood),
         # Switch tower and the rail the switch slides on.
         box_between((tower_x[0], tower_front_y, DESK_TOP_Z), (tower_x[1], DESK_HALF_Y, CABINET_TOP_Z), wood),
         _switch_rail(layout.switch_xyz),
@@ -231,8 +230,8 @@ def desk_parts(layout: SceneLayout) -> tuple[tuple[Box, ...], tuple[Part, ...]]:
         Part(
             SLIDE_DOOR,
             (
-                box_between((door_lo, door_y[0], DOOR_Z[0]), (door_hi, door_y[1], DOOR_Z[1]), front),
-                box_between((door_mid - 0.012, -0.03, 0.47), (door_mid + 0.012, door_y[0], 0.58), HANDLE_RGBA),
+                box_between((door_lo, DOOR_Y[0], DOOR_Z[0]), (door_hi, DOOR_Y[1], DOOR_Z[1]), front),
+                box_between((door_mid - 0.012, -0.03, 0.47), (door_mid + 0.012, DOOR_Y[0], 0.58), HANDLE_RGBA),
             ),
             axis=(-1.0, 0.0, 0.0),
             upper=layout.slide_upper,
@@ -265,7 +264,7 @@ def desk_parts(layout: SceneLayout) -> tuple[tuple[Box, ...], tuple[Part, ...]]:
             upper=SWITCH_UPPER,
             mass=SWITCH_MASS,
         ),
-        Part(SHELF, (box_between((shelf_lo, door_y[1], top_lo), (shelf_hi, DESK_HALF_Y, SHELF_TOP_Z), wood),)),
+        Part(SHELF, (box_between((shelf_lo, DOOR_Y[1], top_lo), (shelf_hi, DESK_HALF_Y, SHELF_TOP_Z), wood),)),
         Part(
             LED_LINK,
             (

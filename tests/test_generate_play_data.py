@@ -10,16 +10,13 @@ from script_loader import load_script
 
 from gym_calvin.dataset import (
     ABSOLUTE_ACTION,
-    ABSOLUTE_ACTION_NAMES,
     ACTION,
-    ACTION_NAMES,
     ENVIRONMENT_STATE,
-    ENVIRONMENT_STATE_NAMES,
     GRIPPER_IMAGE,
     STATE,
-    STATE_NAMES,
     STATIC_IMAGE,
     LanguageWindow,
+    play_features,
     read_language_annotations,
 )
 from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -131,9 +128,7 @@ def fake_play_episodes(completions: list[int], length: int):
     played = iter(completions)
 
     def play(job):
-        frames = {key: np.zeros((length, len(names)), np.float32) for key, names in (
-            (STATE, STATE_NAMES), (ENVIRONMENT_STATE, ENVIRONMENT_STATE_NAMES),
-            (ACTION, ACTION_NAMES), (ABSOLUTE_ACTION, ABSOLUTE_ACTION_NAMES))}
+        frames = {key: np.zeros((length, *spec["shape"]), np.float32) for key, spec in play_features(cameras=False).items()}
         ends = np.linspace(70, length - 1, next(played), dtype=int)
         windows = [LanguageWindow(end - 63, end, "open_drawer", "pull the drawer open") for end in ends]
         return PlayEpisode(frames, windows, [(int(end), "open_drawer") for end in ends])
