@@ -18,8 +18,11 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 from .goals import GOAL_SAMPLINGS
 
+# Paper and code alike (mdt.md): dropout on attention 0.3, residual 0.1, MLP 0.05.
+_PUBLISHED_DROPOUTS = dict(attn_dropout=0.3, resid_dropout=0.1, mlp_dropout=0.05)
 # Values of the preset-controlled fields for each published variant.
 _PAPER = dict(
+    **_PUBLISHED_DROPOUTS,
     hidden_dim=768,
     n_encoder_layers=4,
     n_decoder_layers=6,
@@ -35,6 +38,7 @@ _PAPER = dict(
     optimizer_lr=1e-4,
 )
 _CODE = dict(
+    **_PUBLISHED_DROPOUTS,
     n_encoder_layers=4,
     sigma_conditioning="adaln",
     language_encoder="clip",
@@ -56,6 +60,11 @@ _CPU = dict(
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
     alignment_projection_dim=128,
+    # Ours, measured (RESULTS.md): the published dropouts, meant for ~86M parameters and ~20M
+    # samples, make this 1.75M model underfit in an hour of CPU training.
+    attn_dropout=0.0,
+    resid_dropout=0.0,
+    mlp_dropout=0.0,
     # Ours, measured: after 1,250 steps x 64 on 60k frames of play, loss 0.44 at 1e-3 against 0.59 at 1e-4.
     optimizer_lr=1e-3,
 )
@@ -132,9 +141,9 @@ class MDTConfig(PreTrainedConfig):
     sigma_embedding_mult: int | None = None  # hidden width of the sigma MLP, in units of hidden_dim
     # The code reuses a causal mask in cross-attention (action token i sees encoder tokens 0..i).
     causal_cross_attention: bool = False
-    attn_dropout: float = 0.3  # mdt.md
-    resid_dropout: float = 0.1  # mdt.md
-    mlp_dropout: float = 0.05  # mdt.md
+    attn_dropout: float | None = None  # preset; published 0.3 (mdt.md)
+    resid_dropout: float | None = None  # preset; published 0.1
+    mlp_dropout: float | None = None  # preset; published 0.05
     embed_dropout: float = 0.0  # mdt.md ("input 0")
 
     # Observation encoders.

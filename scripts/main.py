@@ -8,7 +8,9 @@ Steps (each skipped when its output exists, so an interrupted run continues):
 1. generate a play dataset with the scripted agent (`scripts/generate_play_data.py`);
 2. train with the unchanged `lerobot-train --policy.type=mdt --env.type=calvin`;
 3. evaluate the first N of CALVIN's 1000 chains and every one of the 34 tasks with `lerobot-eval`;
-4. print CALVIN's table (SR(1)..SR(5), average length) and per-task success, write results.md and a PNG.
+4. evaluate intermediate checkpoints more briefly for a learning curve (`--curve-checkpoints`);
+5. print CALVIN's table (SR(1)..SR(5), average length), per-task success and where each minute went,
+   write results.md, the table's PNG and the learning curve's PNG.
 """
 
 from __future__ import annotations
@@ -16,18 +18,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from eval_checkpoints import BIN, curve_point, evaluate, learning_curve, plot_curve, run  # noqa: E402
 from generate_play_data import generate  # noqa: E402
 
-from gym_calvin.results import calvin_table, format_table, format_task_table, plot_table, task_suite_table  # noqa: E402
-
-BIN = Path(sys.executable).parent
+from gym_calvin.results import (  # noqa: E402
+    DEFAULT_SEED,
+    calvin_table,
+    format_table,
+    format_task_table,
+    plot_table,
+    task_suite_table,
+)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -38,54 +46,84 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--cameras", action="store_true", help="record and train on both cameras")
     parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
-    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
-    parser.add_argument("--task-episodes", type=int, default=2, help="episodes per task in the single-task suite")
+    parser.add_argument("--task-episodes", type=int, default=5, help="episodes per task in the single-task suite")
     parser.add_argument(
         "--suite", default="all_tasks", help="single-task suite: all_tasks (the 34) or a comma-separated list of tasks"
     )
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
+    parser.add_argument(
+        "--eval-seed", type=int, default=DEFAULT_SEED, help="chain i runs (seed + i) %% 1000; 1500: validation chains 500-599"
+    )
+    parser.add_argument("--curve-checkpoints", type=int, default=2, help="intermediate checkpoints on the learning curve")
+    parser.add_argument("--curve-chains", type=int, default=50, help="chains per intermediate checkpoint")
+    parser.add_argument("--curve-task-episodes", type=int, default=1, help="episodes per task per intermediate checkpoint")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1, help="lerobot-train data-loading workers")
+    parser.add_argument(
+        "--loader", choices=("auto", "in_memory", "lerobot"), default="auto",
+        help="in_memory: state-only data held in memory in the training process (lerobot_mdt.train_in_memory), "
+        "two torch threads and no loader process; lerobot: lerobot-train's own reader with one loader process "
+        "beside one torch thread; auto: in_memory without cameras",
+    )
     parser.add_argument("--data-workers", type=int, default=os.cpu_count() or 1, help="processes generating play data")
-    # On 2 cores one torch thread beside one loader process is several times faster than two
-    # threads competing with the loader (measured: 0.15 s against 1.5-9 s per step).
-    parser.add_argument("--torch-threads", type=int, default=1, help="OMP_NUM_THREADS for training; 0: torch's default")
     return parser.parse_args(argv)
 
 
-def run(command: list[str], log: Path, threads: int | None = None) -> None:
-    """Run a command with its output in a log file; fail loudly with the log's tail."""
-    print("$", " ".join(command), flush=True)
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads)) if threads else None
-    with log.open("w") as f:
-        process = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT, env=env)
-    if process.returncode != 0:
-        raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
+def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
+    """The training command and its torch threads. On 2 cores LeRobot's reader needs a loader
+    process of its own, and a second torch thread beside it only competes; with the data in
+    memory both cores train (RESULTS.md)."""
+    in_memory = args.loader == "in_memory" or (args.loader == "auto" and not args.cameras)
+    if in_memory and args.cameras:
+        raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=lerobot")
+    entry = [sys.executable, "-m", "lerobot_mdt.train_in_memory"] if in_memory else [str(BIN / "lerobot-train")]
+    command = [
+        *entry,
+        "--policy.type=mdt",
+        f"--policy.preset={args.preset}",
+        f"--policy.device={args.device}",
+        "--env.type=calvin",
+        f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
+        f"--env_eval_freq={args.steps + 1}",
+        f"--dataset.repo_id=local/{dataset.name}",
+        f"--dataset.root={dataset.absolute()}",
+        f"--steps={args.steps}",
+        f"--batch_size={args.batch_size}",
+        f"--save_freq={save_freq}",
+        f"--log_freq={max(1, min(200, args.steps // 20))}",
+        f"--num_workers={0 if in_memory else 1}",
+        f"--seed={args.seed}",
+        f"--output_dir={train_dir.absolute()}",
+        "--wandb.enable=false",
+    ]
+    return command, (os.cpu_count() or 1) if in_memory else 1
 
 
-def evaluate(args, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language") -> dict:
-    """lerobot-eval with its default seed (1000), so episode i of the chains runs CALVIN's chain i."""
-    if not (out / "eval_info.json").exists():
-        obs_type = "pixels_agent_pos" if args.cameras else "state"
-        run(
-            [
-                str(BIN / "lerobot-eval"),
-                f"--policy.path={checkpoint}",
-                f"--policy.device={args.device}",
-                "--env.type=calvin",
-                f"--env.task={task}",
-                f"--env.scene={args.scene}",
-                f"--env.obs_type={obs_type}",
-                f"--env.goal_type={goal_type}",
-                f"--eval.n_episodes={n_episodes}",
-                f"--eval.batch_size={args.eval_batch_size}",
-                f"--output_dir={out}",
-            ],
-            out.parent / f"{out.name}.log",
-        )
-    return json.loads((out / "eval_info.json").read_text())
+    return parser.parse_args(argv)
+
+
+@contextmanager
+def stage(timings: dict, out: Path, name: str):
+    """Time a stage of the job into `out`/timings.json. The file is kept across runs, and a stage that
+    finds its output and returns at once keeps the time it took when it ran, so a resumed job still
+    reports every stage."""
+    start = time.time()
+    yield
+    elapsed = time.time() - start
+    if elapsed > 1 or name not in timings:
+        timings[name] = elapsed
+    (out / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+
+
+def format_timings(timings: dict) -> str:
+    """Where each minute went, as a markdown table."""
+    core = sum(seconds for name, seconds in timings.items() if name != "learning curve")
+    lines = ["| stage | minutes |", "|---|---|"]
+    lines += [f"| {name} | {seconds / 60:.1f} |" for name, seconds in timings.items()]
+    lines.append(f"| data + training + evaluation | {core / 60:.1f} |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -95,69 +133,72 @@ def main(argv: list[str] | None = None) -> None:
     dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}"
     train_dir = out / f"train_{args.preset}_{args.steps}"
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
-    timings = {}
+    timings_path = out / "timings.json"
+    timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
 
-    start = time.time()
-    if not dataset.exists():
-        generate(
-            dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras,
-            seed=args.seed, workers=args.data_workers,
-        )
-    timings["generate_s"] = time.time() - start
+    with stage(timings, out, "play data"):
+        if not dataset.exists():
+            generate(
+                dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras,
+                seed=args.seed, workers=args.data_workers,
+            )
 
-    start = time.time()
-    if not checkpoint.exists():
-        run(
-            [
-                str(BIN / "lerobot-train"),
-                "--policy.type=mdt",
-                f"--policy.preset={args.preset}",
-                f"--policy.device={args.device}",
-                "--env.type=calvin",
-                f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
-                f"--env_eval_freq={args.steps + 1}",
-                f"--dataset.repo_id=local/{dataset.name}",
-                f"--dataset.root={dataset.absolute()}",
-                f"--steps={args.steps}",
-                f"--batch_size={args.batch_size}",
-                f"--save_freq={min(args.steps, 2000)}",
-                f"--log_freq={max(1, min(200, args.steps // 20))}",
-                f"--num_workers={args.workers}",
-                f"--seed={args.seed}",
-                f"--output_dir={train_dir.absolute()}",
-                "--wandb.enable=false",
-            ],
-            out / f"{train_dir.name}.log",
-            threads=args.torch_threads,
-        )
-    timings["train_s"] = time.time() - start
+    # Checkpoints at 1/(n+1), 2/(n+1), ... of the run for the learning curve, and the last one.
+    save_freq = max(1, args.steps // (args.curve_checkpoints + 1))
+    with stage(timings, out, "training"):
+        if not checkpoint.exists():
+            command, threads = train_command(args, dataset, train_dir, save_freq)
+            run(command, out / f"{train_dir.name}.log", threads=threads)
 
-    start = time.time()
-    chains = calvin_table(evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains"))
-    tasks = task_suite_table(evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks"))
+    with stage(timings, out, f"evaluation: {args.chains} chains"):
+        chains_info = evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains")
+    with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}"):
+        tasks_info = evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks")
+    chains = calvin_table(chains_info, seed=args.eval_seed)
+    tasks = task_suite_table(tasks_info)
     sections = [
         "## Long-horizon chains\n\n" + format_table(chains),
         "## Single tasks, language goals\n\n" + format_task_table(tasks),
     ]
     if args.cameras:  # goal images need a camera policy
-        image_tasks = task_suite_table(
-            evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", goal_type="image")
+        with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}, image goals"):
+            image_info = evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", "image")
+        sections.append("## Single tasks, image goals\n\n" + format_task_table(task_suite_table(image_info)))
+
+    curve_plot = None
+    if args.curve_checkpoints > 0:
+        with stage(timings, out, "learning curve"):
+            steps = [save_freq * k for k in range(1, args.curve_checkpoints + 1) if save_freq * k < args.steps]
+            minutes = timings["training"] / 60
+            curve = learning_curve(args, train_dir, args.curve_chains, args.curve_task_episodes, minutes, steps)
+            curve.append(curve_point(args.steps, chains_info, tasks_info, minutes, args.eval_seed))
+        (out / "learning_curve.json").write_text(json.dumps(curve, indent=1) + "\n")
+        curve_plot = out / "learning_curve.png"
+        plot_curve(curve, curve_plot)
+        sections.append(
+            "## Learning curve\n\n| step | training minutes | chains | average length | SR 1 | single tasks |\n"
+            "|---|---|---|---|---|---|\n"
+            + "\n".join(
+                f"| {r['step']} | {r['minutes']:.1f} | {r['chains']} | {r['avg_len']:.2f} | {100 * r['sr1']:.0f}% | "
+                f"{100 * r['task_mean']:.1f}% ({r['task_episodes']} per task) |"
+                for r in curve
+            )
         )
-        sections.append("## Single tasks, image goals\n\n" + format_task_table(image_tasks))
-    timings["eval_s"] = time.time() - start
 
     report = "\n\n".join(
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
-            f"dataset: {dataset} ({args.frames} frames), {args.steps} steps x batch {args.batch_size}",
+            f"dataset: {dataset} ({args.frames} frames, seed {args.seed}), {args.steps} steps x batch {args.batch_size}; "
+            f"chains from evaluation seed {args.eval_seed}",
             *sections,
-            "timings (s): " + json.dumps({k: round(v) for k, v in timings.items()}),
+            "## Where the minutes went\n\n" + format_timings(timings),
         ]
     )
     (out / "results.md").write_text(report + "\n")
     plot_table(chains, out / "calvin_table.png")
     print(report)
-    print(f"\nresults: {out / 'results.md'}, plot: {out / 'calvin_table.png'}, videos: {out}/eval_*/videos")
+    plots = f"{out / 'calvin_table.png'}" + (f", {curve_plot}" if curve_plot else "")
+    print(f"\nresults: {out / 'results.md'}, plots: {plots}, videos: {out}/eval_*/videos")
 
 
 if __name__ == "__main__":

@@ -30,20 +30,27 @@ if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e '.[test]'
 
 # PyPI has no cp312 wheel of pybullet, and the wheel pip builds in an isolated environment lacks
-# NumPy support, which makes every camera image a slow Python list. Build it once against the
-# venv's NumPy and keep the wheel, so later set-ups (and CI) only reinstall it.
+# NumPy support, which makes every camera image a slow Python list. Build it once against NumPy,
+# keep the wheel, and let the project's install take it from there (CI then builds nothing).
+wheels="${XDG_CACHE_HOME:-$HOME/.cache}/lerobot-mdt/wheels"
+build_pybullet() {
+  .venv/bin/python -m pip install --quiet numpy setuptools wheel
+  echo "building pybullet $1 with NumPy support (once, several minutes)"
+  .venv/bin/python -m pip wheel --quiet --no-deps --no-build-isolation --no-binary pybullet \
+    --no-cache-dir -w "$wheels" "pybullet$1"
+}
+mkdir -p "$wheels"
+if ! ls "$wheels"/pybullet-*.whl >/dev/null 2>&1; then
+  build_pybullet ">=3.2.6"
+fi
+.venv/bin/python -m pip install --quiet --find-links "$wheels" -e '.[test]'
+# A newer pybullet than the kept wheel may have come from PyPI, built without NumPy: build that one.
 if ! .venv/bin/python -c 'import sys, pybullet; sys.exit(not pybullet.isNumpyEnabled())' 2>/dev/null; then
   version=$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("pybullet"))')
-  wheels="${XDG_CACHE_HOME:-$HOME/.cache}/lerobot-mdt/pybullet-numpy-$version"
-  if ! ls "$wheels"/pybullet-*.whl >/dev/null 2>&1; then
-    echo "building pybullet $version with NumPy support (once, several minutes)"
-    .venv/bin/python -m pip wheel --quiet --no-deps --no-build-isolation --no-binary pybullet \
-      --no-cache-dir -w "$wheels" "pybullet==$version"
-  fi
-  .venv/bin/python -m pip install --quiet --force-reinstall --no-deps "$wheels"/pybullet-*.whl
+  ls "$wheels"/pybullet-"$version"-*.whl >/dev/null 2>&1 || build_pybullet "==$version"
+  .venv/bin/python -m pip install --quiet --force-reinstall --no-deps "$wheels"/pybullet-"$version"-*.whl
 fi
 
 if ! ldconfig -p 2>/dev/null | grep -q 'libavcodec\.so'; then

@@ -10,7 +10,7 @@ SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 def load_script(name: str) -> ModuleType:
     """scripts/<name>.py, registered as module `name` with scripts/ importable, as when run from there
-    (main.py imports generate_play_data beside it, eval_checkpoints imports main)."""
+    (main.py imports generate_play_data and eval_checkpoints beside it)."""
     if str(SCRIPTS) not in sys.path:
         sys.path.insert(0, str(SCRIPTS))
     if name in sys.modules:

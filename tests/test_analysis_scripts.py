@@ -1,5 +1,7 @@
-"""scripts/eval_checkpoints.py (checkpoint discovery, curve plot) and
+"""scripts/eval_checkpoints.py (checkpoint discovery, curve rows and plot) and
 scripts/language_separability.py (evaluation sentences against our paraphrases, offline MiniLM)."""
+
+import json
 
 import pytest
 from script_loader import load_script
@@ -15,8 +17,27 @@ def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
     found = curve_script.checkpoints(tmp_path)
     assert [step for step, _ in found] == [2000, 4000, 10000]
     assert found[0][1] == tmp_path / "checkpoints" / "2000" / "pretrained_model"
-    curve = [{"step": s, "chains": 10, "sr1": 0.1 * i, "avg_len": 0.2 * i} for i, (s, _) in enumerate(found)]
+    curve = [{"step": s, "minutes": None, "chains": 10, "sr1": 0.1 * i, "avg_len": 0.2 * i} for i, (s, _) in enumerate(found)]
     curve_script.plot_curve(curve, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_curve_point_reads_chains_and_tasks_and_plots_against_minutes(tmp_path):
+    curve_script = load_script("eval_checkpoints")
+    # Chains 500 and 501 (evaluation seed 1500): 2 and 0 subtasks completed.
+    chains_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [2.0, 0.0]}}]}
+    tasks_info = {
+        "per_task": [
+            {"task_group": "calvin_tasks", "task_id": 0, "metrics": {"successes": [True, False, True]}},
+            {"task_group": "calvin_tasks", "task_id": 1, "metrics": {"successes": [False, False, False]}},
+        ]
+    }
+    row = curve_script.curve_point(3000, chains_info, tasks_info, minutes=7.5, seed=1500)
+    assert row["step"] == 3000 and row["minutes"] == 7.5 and row["chains"] == 2
+    assert row["avg_len"] == pytest.approx(1.0) and row["sr1"] == pytest.approx(0.5)
+    assert row["task_episodes"] == 3 and row["task_mean"] == pytest.approx(1 / 3)
+    assert "single tasks 33.3% (3 per task)" in curve_script.format_point(row)
+    curve_script.plot_curve([row, {**row, "step": 6000, "minutes": 15.0}], tmp_path / "curve.png")
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -37,3 +58,17 @@ def test_language_separability_compares_each_evaluation_sentence_with_the_paraph
     by_task = {row["task"]: row for row in rows}
     assert by_task["close_drawer"]["own"] > by_task["close_drawer"]["other"]
     assert by_task["turn_on_led"]["nearest_other"] == "turn_off_led"
+
+
+def test_main_job_timings_survive_a_resumed_run(tmp_path):
+    main = load_script("main")
+    timings = {"play data": 250.0}
+    with main.stage(timings, tmp_path, "play data"):  # output found: returns at once
+        pass
+    with main.stage(timings, tmp_path, "training"):
+        main.time.sleep(1.1)
+    assert timings["play data"] == 250.0 and timings["training"] >= 1.1
+    assert json.loads((tmp_path / "timings.json").read_text()) == timings
+    table = main.format_timings({**timings, "learning curve": 600.0})
+    assert "| play data | 4.2 |" in table and "| learning curve | 10.0 |" in table
+    assert f"| data + training + evaluation | {(250.0 + timings['training']) / 60:.1f} |" in table

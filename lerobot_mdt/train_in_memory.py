@@ -1,0 +1,85 @@
+"""`lerobot-train` with a state-only dataset held in memory: the same command-line arguments, loop,
+checkpoints and logs, but frames come from NumPy arrays in the training process instead of
+LeRobot's per-frame dataset reader.
+
+    python -m lerobot_mdt.train_in_memory --policy.type=mdt --policy.preset=cpu --num_workers=0 ...
+
+Why: a state-only frame is a few hundred bytes, yet LeRobot's reader spends about as long
+assembling a batch (an Arrow row per frame plus one per delta index) as a small model spends
+training on it. On a 2-core machine that forces a loader process beside a one-thread trainer;
+held in memory, the batch costs next to nothing and both cores can train (`--num_workers=0` with
+two torch threads). RESULTS.md has the measurements. Datasets with cameras keep LeRobot's reader
+(videos do not fit in memory), and `lerobot-train` itself stays the standard path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+
+class InMemoryStateDataset(Dataset):
+    """The frames of a camera-free `LeRobotDataset` as arrays, served item for item exactly as the
+    dataset serves them (delta-index windows clipped to the episode, `<key>_is_pad`, `task`).
+
+    Everything else (`meta`, `num_frames`, `episodes`, ...) is the wrapped dataset's."""
+
+    def __init__(self, dataset):
+        meta = dataset.meta
+        if meta.camera_keys:
+            raise ValueError(
+                f"InMemoryStateDataset holds camera-free datasets only; {dataset.repo_id} has cameras "
+                f"{meta.camera_keys}: train it with lerobot-train"
+            )
+        self.dataset = dataset
+        columns = dataset.hf_dataset.with_format("numpy")[:]
+        self.columns = {key: np.ascontiguousarray(np.asarray(value)) for key, value in columns.items()}
+        self.delta_indices = {key: np.asarray(d) for key, d in (dataset.reader.delta_indices or {}).items()}
+        episodes = meta.episodes
+        starts = np.asarray(episodes["dataset_from_index"])
+        ends = np.asarray(episodes["dataset_to_index"])
+        episode = self.columns["episode_index"]
+        self.episode_start, self.episode_end = starts[episode], ends[episode]
+        self.tasks = list(meta.tasks.index)
+        # Absolute frame index -> row, for datasets restricted to some episodes.
+        absolute = self.columns["index"]
+        self.row_of = np.full(int(absolute.max()) + 1, -1, dtype=np.int64)
+        self.row_of[absolute] = np.arange(len(absolute))
+
+    def __len__(self) -> int:
+        return len(self.columns["index"])
+
+    def __getattr__(self, name: str):
+        if name == "dataset":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+    def __getitem__(self, row: int) -> dict:
+        item = {key: torch.from_numpy(np.asarray(value[row])) for key, value in self.columns.items()}
+        absolute = int(self.columns["index"][row])
+        start, end = self.episode_start[row], self.episode_end[row]
+        for key, deltas in self.delta_indices.items():
+            wanted = absolute + deltas
+            rows = self.row_of[np.clip(wanted, start, end - 1)]
+            item[key] = torch.from_numpy(self.columns[key][rows])
+            item[f"{key}_is_pad"] = torch.from_numpy((wanted < start) | (wanted >= end))
+        item["task"] = self.tasks[int(self.columns["task_index"][row])]
+        return item
+
+
+def in_memory(datasets: tuple) -> tuple:
+    """`make_train_eval_datasets`'s (train, eval) pair with each camera-free dataset held in memory."""
+    return tuple(None if d is None else InMemoryStateDataset(d) for d in datasets)
+
+
+def main() -> None:
+    from lerobot.scripts import lerobot_train
+
+    make_datasets = lerobot_train.make_train_eval_datasets
+    lerobot_train.make_train_eval_datasets = lambda cfg: in_memory(make_datasets(cfg))
+    lerobot_train.main()
+
+
+if __name__ == "__main__":
+    main()
