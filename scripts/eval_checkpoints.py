@@ -124,13 +124,17 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     xlabel = "training minutes" if use_minutes else "training step"
     has_tasks = all("task_mean" in row for row in curve)
     fig, axes = plt.subplots(1, 2 if has_tasks else 1, figsize=(9 if has_tasks else 4.5, 3.5), squeeze=False)
+    chains = sorted({row["chains"] for row in curve})
     left = axes[0, 0]
     left.plot(x, [row["avg_len"] for row in curve], marker="o")
-    left.set(xlabel=xlabel, ylabel="average length", title=f"CALVIN chains ({curve[-1]['chains']})")
+    left.set(xlabel=xlabel, ylabel="average length", ylim=(0, max(1.0, 1.2 * max(row["avg_len"] for row in curve))),
+             title=f"CALVIN chains ({' / '.join(map(str, chains))} per point)")
     if has_tasks:
+        episodes = sorted({row["task_episodes"] for row in curve})
         right = axes[0, 1]
         right.plot(x, [100 * row["task_mean"] for row in curve], marker="o")
-        right.set(xlabel=xlabel, ylabel="mean success %", title="single tasks (34)")
+        right.set(xlabel=xlabel, ylabel="mean success %", ylim=(0, 100),
+                  title=f"single tasks ({' / '.join(map(str, episodes))} episodes per task)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

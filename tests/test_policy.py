@@ -42,6 +42,16 @@ def test_preset_sets_fields_and_explicit_values_win():
     assert MDTConfig().push_to_hub is False
 
 
+def test_published_presets_keep_the_papers_dropouts_and_the_cpu_preset_drops_them():
+    for preset in ("paper_d", "paper_abcd", "code_mdt", "code_mdtv"):
+        c = MDTConfig(preset=preset)
+        assert (c.attn_dropout, c.resid_dropout, c.mlp_dropout) == (0.3, 0.1, 0.05), preset
+    cpu = MDTConfig(preset="cpu")
+    assert (cpu.attn_dropout, cpu.resid_dropout, cpu.mlp_dropout) == (0.0, 0.0, 0.0)
+    cli = draccus.parse(MDTConfig, args=["--preset=cpu", "--attn_dropout=0.2"])
+    assert (cli.attn_dropout, cli.resid_dropout) == (0.2, 0.0)
+
+
 def test_unknown_preset_and_bad_choices_are_named():
     with pytest.raises(ValueError, match="paper_d"):
         MDTConfig(preset="papr_d")
