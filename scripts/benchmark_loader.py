@@ -47,7 +47,8 @@ def main(argv: list[str] | None = None) -> None:
     memory = batches_per_second(held, args.batch_size, args.batches)
     print(f"{len(dataset):,} frames, batch {args.batch_size}, {args.batches} batches each, one process")
     print(f"LeRobot reader:  {reader:8.1f} batches/s ({reader * args.batch_size:,.0f} samples/s)")
-    print(f"held in memory:  {memory:8.1f} batches/s ({memory * args.batch_size:,.0f} samples/s), loaded in {load_s:.1f} s")
+    print(f"held in memory:  {memory:8.1f} batches/s ({memory * args.batch_size:,.0f} samples/s)")
+    print(f"loading into memory: {load_s:.1f} s")
     print(f"ratio: {memory / reader:.1f}x")
 
 

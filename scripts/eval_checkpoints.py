@@ -80,8 +80,13 @@ def checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
 def curve_point(step: int, chains_info: dict, tasks_info: dict | None, minutes: float | None, seed: int) -> dict:
     """One row of a learning curve from the chains' (evaluated with `seed`) and the single tasks' eval_info."""
     table = calvin_table(chains_info, seed=seed)
-    row = {"step": step, "minutes": minutes, "chains": table["n_chains"], "sr1": table["success_rates"][0],
-           "avg_len": table["avg_len"]}
+    row = {
+        "step": step,
+        "minutes": minutes,
+        "chains": table["n_chains"],
+        "sr1": table["success_rates"][0],
+        "avg_len": table["avg_len"],
+    }
     if tasks_info is not None:
         tasks = task_suite_table(tasks_info)
         row.update(task_episodes=min(r["episodes"] for r in tasks["per_task"].values()), task_mean=tasks["mean_rate"])
@@ -89,7 +94,11 @@ def curve_point(step: int, chains_info: dict, tasks_info: dict | None, minutes: 
 
 
 def learning_curve(
-    args, run_dir: Path, chains: int, task_episodes: int, train_minutes: float | None = None,
+    args,
+    run_dir: Path,
+    chains: int,
+    task_episodes: int,
+    train_minutes: float | None = None,
     steps: list[int] | None = None,
 ) -> list[dict]:
     """Evaluate the run's checkpoints (those at `steps`, default all) on the first `chains` chains
@@ -111,7 +120,9 @@ def learning_curve(
 
 
 def format_point(row: dict) -> str:
-    text = f"step {row['step']:>7}: average length {row['avg_len']:.2f}, SR(1) {row['sr1']:6.1%} ({row['chains']} chains)"
+    text = (
+        f"step {row['step']:>7}: average length {row['avg_len']:.2f}, SR(1) {row['sr1']:6.1%} ({row['chains']} chains)"
+    )
     if "task_mean" in row:
         text += f", single tasks {row['task_mean']:.1%} ({row['task_episodes']} per task)"
     return text
@@ -127,14 +138,22 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     chains = sorted({row["chains"] for row in curve})
     left = axes[0, 0]
     left.plot(x, [row["avg_len"] for row in curve], marker="o")
-    left.set(xlabel=xlabel, ylabel="average length", ylim=(0, max(1.0, 1.2 * max(row["avg_len"] for row in curve))),
-             title=f"CALVIN chains ({' / '.join(map(str, chains))} per point)")
+    left.set(
+        xlabel=xlabel,
+        ylabel="average length",
+        ylim=(0, max(1.0, 1.2 * max(row["avg_len"] for row in curve))),
+        title=f"CALVIN chains ({' / '.join(map(str, chains))} per point)",
+    )
     if has_tasks:
         episodes = sorted({row["task_episodes"] for row in curve})
         right = axes[0, 1]
         right.plot(x, [100 * row["task_mean"] for row in curve], marker="o")
-        right.set(xlabel=xlabel, ylabel="mean success %", ylim=(0, 100),
-                  title=f"single tasks ({' / '.join(map(str, episodes))} episodes per task)")
+        right.set(
+            xlabel=xlabel,
+            ylabel="mean success %",
+            ylim=(0, 100),
+            title=f"single tasks ({' / '.join(map(str, episodes))} episodes per task)",
+        )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -55,14 +55,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument(
-        "--eval-seed", type=int, default=DEFAULT_SEED, help="chain i runs (seed + i) %% 1000; 1500: validation chains 500-599"
+        "--eval-seed",
+        type=int,
+        default=DEFAULT_SEED,
+        help="chain i runs (seed + i) %% 1000; 1500: validation chains 500-599",
     )
-    parser.add_argument("--curve-checkpoints", type=int, default=2, help="intermediate checkpoints on the learning curve")
+    parser.add_argument(
+        "--curve-checkpoints", type=int, default=2, help="intermediate checkpoints on the learning curve"
+    )
     parser.add_argument("--curve-chains", type=int, default=50, help="chains per intermediate checkpoint")
-    parser.add_argument("--curve-task-episodes", type=int, default=1, help="episodes per task per intermediate checkpoint")
+    parser.add_argument(
+        "--curve-task-episodes", type=int, default=1, help="episodes per task per intermediate checkpoint"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--loader", choices=("auto", "in_memory", "lerobot"), default="auto",
+        "--loader",
+        choices=("auto", "in_memory", "lerobot"),
+        default="auto",
         help="in_memory: state-only data held in memory in the training process (lerobot_mdt.train_in_memory), "
         "two torch threads and no loader process; lerobot: lerobot-train's own reader with one loader process "
         "beside one torch thread; auto: in_memory without cameras",
@@ -101,9 +110,6 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
     return command, (os.cpu_count() or 1) if in_memory else 1
 
 
-    return parser.parse_args(argv)
-
-
 @contextmanager
 def stage(timings: dict, out: Path, name: str):
     """Time a stage of the job into `out`/timings.json. The file is kept across runs, and a stage that
@@ -139,8 +145,13 @@ def main(argv: list[str] | None = None) -> None:
     with stage(timings, out, "play data"):
         if not dataset.exists():
             generate(
-                dataset, f"local/{dataset.name}", scene=args.scene, num_frames=args.frames, cameras=args.cameras,
-                seed=args.seed, workers=args.data_workers,
+                dataset,
+                f"local/{dataset.name}",
+                scene=args.scene,
+                num_frames=args.frames,
+                cameras=args.cameras,
+                seed=args.seed,
+                workers=args.data_workers,
             )
 
     # Checkpoints at 1/(n+1), 2/(n+1), ... of the run for the learning curve, and the last one.
@@ -188,8 +199,10 @@ def main(argv: list[str] | None = None) -> None:
     report = "\n\n".join(
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
-            f"dataset: {dataset} ({args.frames} frames, seed {args.seed}), {args.steps} steps x batch {args.batch_size}; "
-            f"chains from evaluation seed {args.eval_seed}",
+            (
+                f"dataset: {dataset} ({args.frames} frames, seed {args.seed}), {args.steps} steps x batch "
+                f"{args.batch_size}; chains from evaluation seed {args.eval_seed}"
+            ),
             *sections,
             "## Where the minutes went\n\n" + format_timings(timings),
         ]

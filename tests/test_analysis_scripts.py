@@ -17,7 +17,9 @@ def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
     found = curve_script.checkpoints(tmp_path)
     assert [step for step, _ in found] == [2000, 4000, 10000]
     assert found[0][1] == tmp_path / "checkpoints" / "2000" / "pretrained_model"
-    curve = [{"step": s, "minutes": None, "chains": 10, "sr1": 0.1 * i, "avg_len": 0.2 * i} for i, (s, _) in enumerate(found)]
+    curve = [
+        {"step": s, "minutes": None, "chains": 10, "sr1": 0.1 * i, "avg_len": 0.2 * i} for i, (s, _) in enumerate(found)
+    ]
     curve_script.plot_curve(curve, tmp_path / "curve.png")
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

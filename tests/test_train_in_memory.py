@@ -52,7 +52,9 @@ def test_items_match_for_a_dataset_restricted_to_some_episodes(tmp_path):
 
 
 def test_a_dataset_with_cameras_is_refused_by_name(tmp_path):
-    root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=1, frames_per_episode=6, labelled_window=3, cameras=True)
+    root = write_synthetic_play_dataset(
+        tmp_path / "play", num_episodes=1, frames_per_episode=6, labelled_window=3, cameras=True
+    )
     with pytest.raises(ValueError, match="camera-free datasets only.*observation.images"):
         InMemoryStateDataset(LeRobotDataset("local/synthetic_play", root=root))
 
@@ -65,10 +67,22 @@ def logged_losses(log: str) -> list[str]:
 def test_training_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
     root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, cameras=False)
     args = [
-        "--policy.type=mdt", "--policy.preset=cpu", "--policy.hidden_dim=32", "--policy.n_heads=4",
-        "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1", "--policy.device=cpu",
-        "--dataset.repo_id=local/synthetic_play", f"--dataset.root={root}", "--steps=4", "--batch_size=8",
-        "--save_freq=4", "--log_freq=1", "--num_workers=0", "--seed=3", "--wandb.enable=false",
+        "--policy.type=mdt",
+        "--policy.preset=cpu",
+        "--policy.hidden_dim=32",
+        "--policy.n_heads=4",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--policy.device=cpu",
+        "--dataset.repo_id=local/synthetic_play",
+        f"--dataset.root={root}",
+        "--steps=4",
+        "--batch_size=8",
+        "--save_freq=4",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--seed=3",
+        "--wandb.enable=false",
     ]
     logs = {}
     for name, entry in (
