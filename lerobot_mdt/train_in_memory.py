@@ -35,6 +35,12 @@ class InMemoryStateDataset(Dataset):
         self.dataset = dataset
         columns = dataset.hf_dataset.with_format("numpy")[:]
         self.columns = {key: np.ascontiguousarray(np.asarray(value)) for key, value in columns.items()}
+        text = [key for key, value in self.columns.items() if value.dtype.kind not in "biuf"]
+        if text:
+            raise ValueError(
+                f"InMemoryStateDataset holds numeric frame columns only; {dataset.repo_id} has {text}: "
+                "train it with lerobot-train"
+            )
         self.delta_indices = {key: np.asarray(d) for key, d in (dataset.reader.delta_indices or {}).items()}
         episodes = meta.episodes
         starts = np.asarray(episodes["dataset_from_index"])

@@ -6,7 +6,8 @@
 
 Steps (each skipped when its output exists, so an interrupted run continues):
 1. generate a play dataset with the scripted agent (`scripts/generate_play_data.py`);
-2. train with the unchanged `lerobot-train --policy.type=mdt --env.type=calvin`;
+2. train with `lerobot-train --policy.type=mdt --env.type=calvin`, for state-only data through
+   `lerobot_mdt.train_in_memory` (the same trainer with the frames held in memory; `--loader`);
 3. evaluate the first N of CALVIN's 1000 chains and every one of the 34 tasks with `lerobot-eval`;
 4. evaluate intermediate checkpoints more briefly for a learning curve (`--curve-checkpoints`);
 5. print CALVIN's table (SR(1)..SR(5), average length), per-task success and where each minute went,

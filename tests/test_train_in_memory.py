@@ -97,3 +97,14 @@ def test_training_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
         assert (tmp_path / name / "checkpoints" / "000004" / "pretrained_model" / "model.safetensors").exists()
     assert len(logged_losses(logs["lerobot"])) == 4
     assert logged_losses(logs["in_memory"]) == logged_losses(logs["lerobot"])
+
+
+def test_a_dataset_with_text_columns_is_refused_by_name():
+    from types import SimpleNamespace
+
+    from datasets import Dataset as ArrowDataset
+
+    frames = ArrowDataset.from_dict({"index": [0, 1], "episode_index": [0, 0], "instruction": ["open", "close"]})
+    dataset = SimpleNamespace(repo_id="local/text", meta=SimpleNamespace(camera_keys=[]), hf_dataset=frames)
+    with pytest.raises(ValueError, match=r"numeric frame columns only.*\['instruction'\]"):
+        InMemoryStateDataset(dataset)
