@@ -62,7 +62,11 @@ class InMemoryStateDataset(Dataset):
         return getattr(self.dataset, name)
 
     def __getitem__(self, row: int) -> dict:
-        item = {key: torch.from_numpy(np.asarray(value[row])) for key, value in self.columns.items()}
+        item = {
+            key: torch.from_numpy(np.asarray(value[row]))
+            for key, value in self.columns.items()
+            if key not in self.delta_indices  # those come as windows below
+        }
         absolute = int(self.columns["index"][row])
         start, end = self.episode_start[row], self.episode_end[row]
         for key, deltas in self.delta_indices.items():
