@@ -281,9 +281,7 @@ class PlayDatasetWriter:
             if not isinstance(value, np.ndarray):
                 raise TypeError(f"frame['{key}'] is a {type(value).__name__}, expected a numpy array")
             if value.shape != tuple(feature["shape"]):
-                raise ValueError(
-                    f"frame['{key}'] has shape {value.shape}, expected {tuple(feature['shape'])}"
-                )
+                raise ValueError(f"frame['{key}'] has shape {value.shape}, expected {tuple(feature['shape'])}")
             if feature["dtype"] == "video":
                 if value.dtype != np.uint8:
                     raise ValueError(f"frame['{key}'] has dtype {value.dtype}, expected uint8")
@@ -322,9 +320,7 @@ class PlayDatasetWriter:
             raise ValueError(f"no episode was saved; nothing written to {self.root}")
         self._dataset.finalize()
         staged = Path(self._dataset.root)
-        columns = {
-            column: [window[column] for window in self._windows] for column in LANGUAGE_ANNOTATION_COLUMNS
-        }
+        columns = {column: [window[column] for window in self._windows] for column in LANGUAGE_ANNOTATION_COLUMNS}
         annotations = pd.DataFrame(columns).astype(_ANNOTATION_DTYPES)
         annotations.to_parquet(staged / LANGUAGE_ANNOTATIONS_PATH, index=False)
         self._commit(staged)

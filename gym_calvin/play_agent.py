@@ -148,8 +148,9 @@ def rel_action(absolute: np.ndarray, robot_obs: np.ndarray) -> np.ndarray:
     return np.r_[position, orientation, 1.0 if absolute[6] > 0 else -1.0]
 
 
-def bounded_step(absolute: np.ndarray, robot_obs: np.ndarray, target_pos: np.ndarray,
-                 target_euler: np.ndarray) -> np.ndarray:
+def bounded_step(
+    absolute: np.ndarray, robot_obs: np.ndarray, target_pos: np.ndarray, target_euler: np.ndarray
+) -> np.ndarray:
     """`absolute` moved, where needed, so that its relative action leaves the env's IK target
     (`target_pos`, `target_euler`, which the action is added to) within `MAX_TARGET_LEAD` and
     `MAX_TARGET_TURN_LEAD` of the measured tool pose; otherwise `absolute` itself."""
@@ -281,9 +282,16 @@ class PlayAgent:
         self._cmd = waypoint
         return np.r_[waypoint.pos + self._drift, waypoint.rotation.as_euler("xyz"), waypoint.gripper]
 
-    def _move(self, pos, rotation: Rotation | None = None, gripper: float | None = None,
-              speed_range=SPEED_RANGE, drift: bool = True, settle: bool = True,
-              detour: bool = True) -> Iterator[np.ndarray]:
+    def _move(
+        self,
+        pos,
+        rotation: Rotation | None = None,
+        gripper: float | None = None,
+        speed_range=SPEED_RANGE,
+        drift: bool = True,
+        settle: bool = True,
+        detour: bool = True,
+    ) -> Iterator[np.ndarray]:
         """Ease from the last commanded pose to `pos`/`rotation` at a random speed; a free-space
         move (`drift`, `detour`) from low in front of the desk rises first, one that would sweep
         the hand through the sliding door's handle goes round in front of it, and a turn goes the
@@ -301,7 +309,9 @@ class PlayAgent:
         turn = wrist_turn(start.rotation, rotation)
         if abs(turn) > np.pi:  # the short way round passes the wrist's limit: go the long way
             halfway = Rotation.from_euler("z", turn / 2) * start.rotation
-            yield from self._move((start.pos + pos) / 2, halfway, gripper, speed_range, drift, settle=False, detour=False)
+            yield from self._move(
+                (start.pos + pos) / 2, halfway, gripper, speed_range, drift, settle=False, detour=False
+            )
             start = self._cmd
         distance = np.linalg.norm(pos - start.pos)
         angle = (rotation * start.rotation.inv()).magnitude()
@@ -456,7 +466,9 @@ class PlayAgent:
             target = left_max - self.rng.uniform(*UNCOVER_MARGIN)
         else:
             target = right_min + self.rng.uniform(*UNCOVER_MARGIN)
-        yield from self._slide_door_to(float(np.clip(target, JOINT_END_MARGIN, self.layout.slide_upper - JOINT_END_MARGIN)))
+        yield from self._slide_door_to(
+            float(np.clip(target, JOINT_END_MARGIN, self.layout.slide_upper - JOINT_END_MARGIN))
+        )
 
     def _grasp_in_cabinet(self, color: str) -> Iterator[np.ndarray]:
         """Lean in straight from the front, fingers level along x, and close on the block's front
@@ -482,7 +494,9 @@ class PlayAgent:
         # Grasp on the side that leaves the wrist room to turn.
         yield from self._grasp_from_above(color, preferred=PREFERRED_YAW - angle / 2)
         grasp = self._cmd.pos.copy()
-        yield from self._move(grasp + (0.0, 0.0, self.rng.uniform(0.01, 0.025)), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._move(
+            grasp + (0.0, 0.0, self.rng.uniform(0.01, 0.025)), drift=False, speed_range=CONTACT_SPEED_RANGE
+        )
         turned = Rotation.from_euler("z", angle) * self._cmd.rotation
         yield from self._move(self._cmd.pos, turned, drift=False)
         yield from self._move(grasp + (0.0, 0.0, 0.002), drift=False, speed_range=CONTACT_SPEED_RANGE)
@@ -495,7 +509,9 @@ class PlayAgent:
         half = self._half_extent(color, float(block.euler[2]))
         side = -np.sign(dx)
         z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
-        start = np.array([block.pos[0] + side * (half[0] + PUSH_FINGER_START), block.pos[1] + self.rng.normal(0.0, 0.006), z])
+        start = np.array(
+            [block.pos[0] + side * (half[0] + PUSH_FINGER_START), block.pos[1] + self.rng.normal(0.0, 0.006), z]
+        )
         rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2))
         yield from self._move(start + (0.0, 0.0, self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
         yield from self._move(start, drift=False, speed_range=CONTACT_SPEED_RANGE)
@@ -512,8 +528,11 @@ class PlayAgent:
         sign = 1.0 if direction == "right" else -1.0
         if block.pos[0] > REACH_X:
             return 0.0
-        end = min(assets.DESK_HALF_X - DESK_MARGIN - half[0], REACH_X) if sign > 0 else (
-            -assets.DESK_HALF_X + DESK_MARGIN + half[0])
+        end = (
+            min(assets.DESK_HALF_X - DESK_MARGIN - half[0], REACH_X)
+            if sign > 0
+            else (-assets.DESK_HALF_X + DESK_MARGIN + half[0])
+        )
         room = sign * (end - block.pos[0])
         button = assets.BUTTON_FOOTPRINT / 2
         obstacles = [(np.asarray(self.layout.button_xy), np.array([button, button]))]
@@ -578,7 +597,10 @@ class PlayAgent:
                 # The other block's half extents along the finger axis and across it.
                 half_along = 0.5 * (lx * abs(np.sin(phi)) + ly * abs(np.cos(phi)))
                 half_across = 0.5 * (lx * abs(np.cos(phi)) + ly * abs(np.sin(phi)))
-                if abs(offset @ along) - half_along < FINGER_REACH and abs(offset @ across) - half_across < FINGER_HALF_WIDTH:
+                if (
+                    abs(offset @ along) - half_along < FINGER_REACH
+                    and abs(offset @ across) - half_across < FINGER_HALF_WIDTH
+                ):
                     clear[i] = False
         return yaws[clear]
 
@@ -608,22 +630,32 @@ class PlayAgent:
         dx = slider - target
         side = -np.sign(dx)
         rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.15), self.rng.uniform(*SLIDER_PUSH_TILT))
-        contact = np.array([
-            handle[0] + side * (size[0] / 2 + FINGER_HALF_THICKNESS + self.rng.uniform(0.005, 0.015)),
-            handle[1] - self.rng.uniform(0.003, 0.008),  # short of the door: pressing it jams the slide
-            handle[2] + self.rng.uniform(-0.03, 0.0),
-        ])
+        contact = np.array(
+            [
+                handle[0] + side * (size[0] / 2 + FINGER_HALF_THICKNESS + self.rng.uniform(0.005, 0.015)),
+                handle[1] - self.rng.uniform(0.003, 0.008),  # short of the door: pressing it jams the slide
+                handle[2] + self.rng.uniform(-0.03, 0.0),
+            ]
+        )
         yield from self._move(contact + (0.0, -0.06, self.rng.uniform(0.0, 0.04)), rotation, CLOSE)
         yield from self._move(contact, drift=False)
         yield from self._move(contact + (dx + side * 0.01, 0.0, 0.0), drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._move(self._cmd.pos + (side * 0.02, -self.rng.uniform(0.05, 0.09), 0.02), settle=False)
 
-    def _approach_front(self, pregrasp: np.ndarray, rotation: Rotation, back: float = 0.05,
-                        ahead: float = 0.05, gripper: float | None = OPEN) -> Iterator[np.ndarray]:
+    def _approach_front(
+        self,
+        pregrasp: np.ndarray,
+        rotation: Rotation,
+        back: float = 0.05,
+        ahead: float = 0.05,
+        gripper: float | None = OPEN,
+    ) -> Iterator[np.ndarray]:
         """Cross to `pregrasp`'s x in front of it (at least `back` in front of the hand's y and
         `ahead` in front of the pregrasp's), turning to `rotation` and setting `gripper` (None:
         as it is) on the way, then come to it."""
-        via = np.array([pregrasp[0], min(self._cmd.pos[1] - back, pregrasp[1] - ahead), max(pregrasp[2], self._cmd.pos[2])])
+        via = np.array(
+            [pregrasp[0], min(self._cmd.pos[1] - back, pregrasp[1] - ahead), max(pregrasp[2], self._cmd.pos[2])]
+        )
         yield from self._move(via, rotation, gripper, settle=False)
         yield from self._move(pregrasp)
 
@@ -655,7 +687,9 @@ class PlayAgent:
         yield from self._move((x, front - 0.02, z + self.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
         yield from self._move((x, front, z), drift=False)
         closed_front = -assets.DESK_HALF_Y - size[1] - 0.008
-        yield from self._move((x, closed_front + self.rng.uniform(0.0, 0.004), z), drift=False, speed_range=CONTACT_SPEED_RANGE)
+        yield from self._move(
+            (x, closed_front + self.rng.uniform(0.0, 0.004), z), drift=False, speed_range=CONTACT_SPEED_RANGE
+        )
         yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.03, 0.06), 0.0), settle=False)
         yield from self._retreat_up()
 
@@ -679,7 +713,9 @@ class PlayAgent:
         # The rail's normal, toward the rail: perpendicular to the switch axis (0, 0.5, 0.866).
         _, ay, az = assets.SWITCH_AXIS
         tilt = float(np.arctan2(az, ay))  # tool z = (0, sin tilt, -cos tilt) = (0, az, -ay)
-        rotation = self._nearer_grip(tool_rotation(SWITCH_YAW + self.rng.normal(0.0, 0.04), tilt + self.rng.normal(0.0, 0.04)))
+        rotation = self._nearer_grip(
+            tool_rotation(SWITCH_YAW + self.rng.normal(0.0, 0.04), tilt + self.rng.normal(0.0, 0.04))
+        )
         normal = np.array([0.0, az, -ay])
         depth = self.rng.uniform(*SWITCH_GRIP_DEPTH)
         grasp = switch + (depth - FINGERTIP_BELOW_TCP) * normal + (self.rng.normal(0.0, 0.002), 0.0, 0.0)
@@ -753,10 +789,7 @@ class PlayAgent:
         if color is None:
             return
         state = self.env.scene_state()
-        bottoms = [
-            c for c in BLOCK_COLORS
-            if c != color and sequences.block_place(state, c, self.env.scene) == "table"
-        ]
+        bottoms = [c for c in BLOCK_COLORS if c != color and sequences.block_place(state, c, self.env.scene) == "table"]
         if not bottoms:
             return
         bottom = state.blocks[bottoms[int(self.rng.integers(len(bottoms)))]]
@@ -1041,7 +1074,9 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Success rate of the scripted play agent on each CALVIN task.")
     parser.add_argument("--trials", type=int, default=20, help="random start states per task")
     parser.add_argument(
-        "--play-episodes", type=int, default=0,
+        "--play-episodes",
+        type=int,
+        default=0,
         help="instead: success in N state-only play episodes of 800 frames, and completions per 100 frames",
     )
     parser.add_argument("--scene", choices=sequences.SCENES, default="D")
@@ -1058,8 +1093,10 @@ def main(argv=None) -> None:
         width = max(map(len, stats["per_task"]))
         for task, row in stats["per_task"].items():
             print(f"{task:<{width}}  {row['rate']:6.1%} of {row['attempts']}")
-        print(f"{stats['attempts']} attempts, {stats['success']:.1%} succeed; {stats['frames']} frames, "
-              f"{stats['completions_per_100_frames']:.2f} completions per 100 frames")
+        print(
+            f"{stats['attempts']} attempts, {stats['success']:.1%} succeed; {stats['frames']} frames, "
+            f"{stats['completions_per_100_frames']:.2f} completions per 100 frames"
+        )
         return
     rates = success_rates(args.tasks, args.trials, args.scene, args.seed)
     width = max(map(len, rates))

@@ -34,9 +34,7 @@ DEFAULT_SEED = 1000  # lerobot-eval's default --seed
 def _entries(eval_info: dict, suite: str) -> list[dict]:
     """`per_task` entries of `suite`, in task_id order."""
     if "per_task" not in eval_info:
-        raise ValueError(
-            "eval_info has no 'per_task' list; pass the dict lerobot-eval writes to eval_info.json"
-        )
+        raise ValueError("eval_info has no 'per_task' list; pass the dict lerobot-eval writes to eval_info.json")
     entries = [e for e in eval_info["per_task"] if e["task_group"] == suite]
     if not entries:
         groups = sorted({e["task_group"] for e in eval_info["per_task"]})
@@ -85,9 +83,7 @@ def per_task_success(records: Iterable[tuple[Sequence[str], int]]) -> dict[str, 
     }
 
 
-def calvin_table(
-    eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Sequence[str]] | None = None
-) -> dict:
+def calvin_table(eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Sequence[str]] | None = None) -> dict:
     """CALVIN's table: n_chains, success_rates (SR 1..5), avg_len and per_task.
 
     `chains` gives the task names of each chain index (default: CALVIN's 1000 evaluation chains)."""
@@ -142,18 +138,14 @@ def format_table(table: dict) -> str:
         "| Task | Success | Attempts |",
         "|---|---|---|",
     ]
-    lines += [
-        f"| {task} | {100 * row['rate']:.1f}% | {row['attempts']} |" for task, row in table["per_task"].items()
-    ]
+    lines += [f"| {task} | {100 * row['rate']:.1f}% | {row['attempts']} |" for task, row in table["per_task"].items()]
     return "\n".join(lines)
 
 
 def format_task_table(table: dict) -> str:
     """The single-task table as markdown: each task's success rate, then the mean over tasks."""
     lines = ["| Task | Success | Episodes |", "|---|---|---|"]
-    lines += [
-        f"| {task} | {100 * row['rate']:.1f}% | {row['episodes']} |" for task, row in table["per_task"].items()
-    ]
+    lines += [f"| {task} | {100 * row['rate']:.1f}% | {row['episodes']} |" for task, row in table["per_task"].items()]
     lines.append(f"| mean over {table['n_tasks']} tasks | {100 * table['mean_rate']:.1f}% | |")
     return "\n".join(lines)
 
@@ -168,9 +160,7 @@ def plot_table(table: dict, path: str | Path) -> None:
     per_task = table["per_task"]
     chains = "success_rates" in table
     n_plots = 2 if chains else 1
-    fig, axes = plt.subplots(
-        1, n_plots, figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))), squeeze=False
-    )
+    fig, axes = plt.subplots(1, n_plots, figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))), squeeze=False)
     if chains:
         ax = axes[0, 0]
         ks = list(range(1, MAX_CHAIN_LENGTH + 1))

@@ -53,12 +53,7 @@ STATE_VALUES: dict[str, tuple] = {
 
 # multistep_sequences.py `task_categories`: a chain never repeats a category.
 TASK_CATEGORIES: dict[str, int] = {
-    **{
-        f"{verb}_{c}_block_{d}": 1
-        for verb in ("rotate", "push")
-        for c in BLOCK_COLORS
-        for d in ("right", "left")
-    },
+    **{f"{verb}_{c}_block_{d}": 1 for verb in ("rotate", "push") for c in BLOCK_COLORS for d in ("right", "left")},
     "move_slider_left": 2,
     "move_slider_right": 2,
     "open_drawer": 3,
@@ -106,9 +101,7 @@ def _task_variants() -> dict[str, tuple[Variant, ...]]:
             Variant({block: ("slider_left",), "slider": ("right",), **free}, lifted),
             Variant({block: ("slider_right",), "slider": ("left",), **free}, lifted),
         )
-        variants[f"lift_{color}_block_drawer"] = (
-            Variant({block: ("drawer",), "drawer": ("open",), **free}, lifted),
-        )
+        variants[f"lift_{color}_block_drawer"] = (Variant({block: ("drawer",), "drawer": ("open",), **free}, lifted),)
     variants["move_slider_left"] = (Variant({"slider": ("right",), **free}, {"slider": "left"}),)
     variants["move_slider_right"] = (Variant({"slider": ("left",), **free}, {"slider": "right"}),)
     variants["open_drawer"] = (Variant({"drawer": ("closed",), **free}, {"drawer": "open"}),)
@@ -197,11 +190,7 @@ def initial_states() -> list[dict]:
     for values in itertools.product(*INITIAL_STATE_VALUES.values()):
         state = dict(zip(INITIAL_STATE_VALUES, values, strict=True))
         places = [state[block] for block in BLOCK_KEYS]
-        if (
-            places.count("table") in (1, 2)
-            and places.count("slider_right") < 2
-            and places.count("slider_left") < 2
-        ):
+        if places.count("table") in (1, 2) and places.count("slider_right") < 2 and places.count("slider_left") < 2:
             states.append(state)
     return states
 
@@ -215,9 +204,7 @@ def _valid_openings(state: dict) -> np.ndarray:
         if after is None:
             continue
         for b, second in enumerate(TASK_NAMES):
-            valid[a, b] = (
-                TASK_CATEGORIES[first] != TASK_CATEGORIES[second] and _apply(after, second) is not None
-            )
+            valid[a, b] = TASK_CATEGORIES[first] != TASK_CATEGORIES[second] and _apply(after, second) is not None
     return valid
 
 

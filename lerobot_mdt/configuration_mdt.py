@@ -75,12 +75,20 @@ PRESETS: dict[str, dict[str, object]] = {
     "paper_abcd": {**_PAPER, "n_decoder_layers": 7, "n_heads": 12},
     # Code, MDT with ResNet-18 (GroupNorm) encoders trained from scratch, sigma by AdaLN.
     "code_mdt": {
-        **_CODE, "hidden_dim": 512, "n_decoder_layers": 6, "n_heads": 8, "vision_encoder": "resnet18",
+        **_CODE,
+        "hidden_dim": 512,
+        "n_decoder_layers": 6,
+        "n_heads": 8,
+        "vision_encoder": "resnet18",
         "alignment_projection_dim": 512,
     },
     # Code, MDT-V with frozen Voltron encoders, sigma by AdaLN (inner model 22.5M).
     "code_mdtv": {
-        **_CODE, "hidden_dim": 384, "n_decoder_layers": 4, "n_heads": 8, "vision_encoder": "voltron",
+        **_CODE,
+        "hidden_dim": 384,
+        "n_decoder_layers": 4,
+        "n_heads": 8,
+        "vision_encoder": "voltron",
         "alignment_projection_dim": 384,
     },
     # State observations (robot_obs and scene_obs as tokens) and goal states instead of goal images.
@@ -261,9 +269,7 @@ class MDTConfig(PreTrainedConfig):
         if self.hidden_dim % self.n_heads != 0:
             raise ValueError(f"hidden_dim ({self.hidden_dim}) must be divisible by n_heads ({self.n_heads})")
         if not 1 <= self.n_action_steps <= self.chunk_size:
-            raise ValueError(
-                f"n_action_steps ({self.n_action_steps}) must be in [1, chunk_size={self.chunk_size}]"
-            )
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) must be in [1, chunk_size={self.chunk_size}]")
         if self.n_obs_steps != 1:
             raise ValueError("MDT uses one observation frame per camera (n_obs_steps must be 1)")
         if self.num_inference_steps < 1:
@@ -274,7 +280,11 @@ class MDTConfig(PreTrainedConfig):
     def preset_overrides(self) -> dict[str, object]:
         """The preset-controlled fields whose value differs from the preset (for logging)."""
         preset = PRESETS[self.preset]
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name in preset and getattr(self, f.name) != preset[f.name]}
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if f.name in preset and getattr(self, f.name) != preset[f.name]
+        }
 
     # LeRobot's abstract interface ------------------------------------------------------------
 

@@ -4,6 +4,7 @@ Everything here is a pure function of tensors; results live on the caller's devi
 A denoiser is any callable ``denoise(x, sigma) -> x0_hat`` with ``sigma`` of shape (B,).
 """
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -167,7 +168,7 @@ def _steps(sigmas: Tensor) -> list[tuple[float, float]]:
     if sigmas.ndim != 1 or sigmas.shape[0] < 2:
         raise ValueError(f"sigmas must be a 1-d schedule of length >= 2, got shape {tuple(sigmas.shape)}")
     values = sigmas.tolist()
-    return list(zip(values[:-1], values[1:]))
+    return list(itertools.pairwise(values))
 
 
 def _denoise_at(denoise: Denoiser, x: Tensor, sigma: float) -> Tensor:

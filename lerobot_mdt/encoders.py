@@ -163,7 +163,9 @@ class VoltronTower(FrozenEncoder):
     def forward(self, images: Tensor) -> Tensor:
         """Images in [0, 1] (resized to the ViT's input size, e.g. the 84x84 gripper view) -> patch tokens."""
         if images.shape[-1] != self.image_size or images.shape[-2] != self.image_size:
-            images = F.interpolate(images, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
+            images = F.interpolate(
+                images, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False
+            )
         tokens = self.vit.forward_features(standardize_clip(images))
         return tokens[:, self.vit.num_prefix_tokens :]
 

@@ -67,7 +67,9 @@ def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset:
     speed[1:] = np.linalg.norm(np.diff(robot_obs[:, TCP_XYZ], axis=0), axis=1)
     gripper = np.sign(robot_obs[:, GRIPPER_ACTION])
     key = np.zeros(n, dtype=bool)
-    key[1:] = (gripper[1:] != gripper[:-1]) | ((speed[1:] < KEY_STATE_STOP_SPEED) & (speed[:-1] >= KEY_STATE_STOP_SPEED))
+    key[1:] = (gripper[1:] != gripper[:-1]) | (
+        (speed[1:] < KEY_STATE_STOP_SPEED) & (speed[:-1] >= KEY_STATE_STOP_SPEED)
+    )
     key[episode_last] = True
     first_key_from = np.empty(n, dtype=np.int64)
     upcoming = n - 1
@@ -82,7 +84,9 @@ def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset:
 def dataset_fingerprint(root: Path) -> str:
     """Changes whenever the dataset's frames or episodes change (sizes and mtimes of its files)."""
     digest = hashlib.sha256()
-    for path in sorted([*root.glob("data/**/*.parquet"), *root.glob("meta/episodes/**/*.parquet"), *root.glob("videos/**/*.mp4")]):
+    for path in sorted(
+        [*root.glob("data/**/*.parquet"), *root.glob("meta/episodes/**/*.parquet"), *root.glob("videos/**/*.mp4")]
+    ):
         stat = path.stat()
         digest.update(f"{path.relative_to(root)}:{stat.st_size}:{stat.st_mtime_ns}".encode())
     return digest.hexdigest()[:16]
@@ -124,7 +128,7 @@ class PlayGoals:
         self.states = {k: torch.from_numpy(np.stack(frames[k].to_numpy()).astype(np.float32)) for k in state_keys}
         episodes = dataset_meta.episodes
         ends = np.empty(self.num_frames, dtype=np.int64)
-        for start, stop in zip(episodes["dataset_from_index"], episodes["dataset_to_index"]):
+        for start, stop in zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True):
             ends[start:stop] = stop - 1
         self.episode_last = torch.from_numpy(ends)
         self.key_state_goal = None

@@ -36,7 +36,6 @@ from .edm import (
     sample_truncated_log_logistic,
 )
 from .ema import ema_decay, update_ema
-from .goals import PlayGoals
 from .encoders import (
     ClipImageTower,
     ClipTextTower,
@@ -49,6 +48,7 @@ from .encoders import (
     goal_projection,
     random_shift,
 )
+from .goals import PlayGoals
 from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
 
 GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processors untouched when not features
@@ -310,7 +310,11 @@ class MDTPolicy(PreTrainedPolicy):
         return count_parameters(self.model, True)
 
     def frozen_parameter_count(self) -> int:
-        return sum(count_parameters(m, False) for m in (self.vision_tower, self.language_tower, self.goal_image_tower) if m is not None)
+        return sum(
+            count_parameters(m, False)
+            for m in (self.vision_tower, self.language_tower, self.goal_image_tower)
+            if m is not None
+        )
 
     # LeRobot interface ---------------------------------------------------------------------------
 
@@ -331,7 +335,11 @@ class MDTPolicy(PreTrainedPolicy):
         """Called by lerobot-train after every optimiser step: move the EMA toward the weights."""
         if self.ema_model is None:
             return
-        update_ema(self.ema_model, self.model, ema_decay(int(self.ema_updates), self.config.ema_power, self.config.ema_max_decay))
+        update_ema(
+            self.ema_model,
+            self.model,
+            ema_decay(int(self.ema_updates), self.config.ema_power, self.config.ema_max_decay),
+        )
         self.ema_updates += 1
 
     def acting_model(self) -> MDTModel:
@@ -440,22 +448,34 @@ class MDTPolicy(PreTrainedPolicy):
 
     # Pieces ----------------------------------------------------------------------------------
 
-    def _score_matching(self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    def _score_matching(
+        self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, valid: Tensor
+    ) -> tuple[Tensor, Tensor]:
         """Per-sample EDM loss (B,) and the goal-aware token (B, D) of one goal pass."""
         c = self.config
         sigma = sample_truncated_log_logistic(
-            (actions.shape[0],), c.train_noise_loc, c.train_noise_scale, c.train_sigma_min, c.train_sigma_max,
-            device=actions.device, dtype=actions.dtype,
+            (actions.shape[0],),
+            c.train_noise_loc,
+            c.train_noise_scale,
+            c.train_sigma_min,
+            c.train_sigma_max,
+            device=actions.device,
+            dtype=actions.dtype,
         )
         x_noisy = actions + torch.randn_like(actions) * sigma.view(-1, 1, 1)
         context = self.model.context(goal_token, obs_tokens, sigma)
-        error = (self.model.denoiser_output(x_noisy, sigma, context) - edm_training_target(actions, x_noisy, sigma, c.sigma_data)) ** 2
+        error = (
+            self.model.denoiser_output(x_noisy, sigma, context)
+            - edm_training_target(actions, x_noisy, sigma, c.sigma_data)
+        ) ** 2
         mask = valid.unsqueeze(-1).to(error.dtype)
         per_sample = (error * mask).sum((1, 2)) / (mask.sum((1, 2)) * error.shape[-1]).clamp_min(1.0)
         aware = self.model.goal_aware_token(context) if c.use_goal_alignment else None
         return per_sample, aware
 
-    def _observation_inputs(self, batch: dict[str, Tensor], augment: bool) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    def _observation_inputs(
+        self, batch: dict[str, Tensor], augment: bool
+    ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         cameras = {}
         for key in self.camera_keys:
             images = self._checked_image(batch, key)
@@ -514,7 +534,9 @@ class MDTPolicy(PreTrainedPolicy):
             parts = []
             for key in self.goal_state_keys:
                 if goal_key(key) not in batch:
-                    raise ValueError(f"state goals need {goal_key(key)!r} in the batch (the raw {key} of the goal frame)")
+                    raise ValueError(
+                        f"state goals need {goal_key(key)!r} in the batch (the raw {key} of the goal frame)"
+                    )
                 name = module_name(key)
                 mean, std = getattr(self, f"goal_mean_{name}"), getattr(self, f"goal_std_{name}")
                 parts.append((batch[goal_key(key)] - mean) / std.clamp_min(1e-6))
@@ -541,7 +563,7 @@ class MDTPolicy(PreTrainedPolicy):
                 embeddings = self.language_tower(
                     batch[OBS_LANGUAGE_TOKENS][index], batch[OBS_LANGUAGE_ATTENTION_MASK][index]
                 )
-            self._text_cache.update(zip(missing, embeddings.float()))
+            self._text_cache.update(zip(missing, embeddings.float(), strict=True))
         return torch.stack([self._text_cache[t] for t in tasks]).to(batch[OBS_LANGUAGE_TOKENS].device)
 
     def _goal_tokens(self, model: MDTModel, batch: dict) -> Tensor:

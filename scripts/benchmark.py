@@ -88,12 +88,22 @@ class Sizes:
 
 # openai/clip-vit-base-patch16 (the multi_task_dit default): ViT-B/16 vision, 12x512 text tower.
 CLIP_B16_VISION = dict(
-    hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
-    image_size=224, patch_size=16, projection_dim=512,
+    hidden_size=768,
+    intermediate_size=3072,
+    num_hidden_layers=12,
+    num_attention_heads=12,
+    image_size=224,
+    patch_size=16,
+    projection_dim=512,
 )
 CLIP_B16_TEXT = dict(
-    hidden_size=512, intermediate_size=2048, num_hidden_layers=12, num_attention_heads=8,
-    max_position_embeddings=77, vocab_size=49408, projection_dim=512,
+    hidden_size=512,
+    intermediate_size=2048,
+    num_hidden_layers=12,
+    num_attention_heads=8,
+    max_position_embeddings=77,
+    vocab_size=49408,
+    projection_dim=512,
 )
 
 FULL = Sizes(clip_vision=CLIP_B16_VISION, clip_text=CLIP_B16_TEXT, mtdit_overrides={"image_resize_shape": (224, 224)})
@@ -102,14 +112,46 @@ QUICK = Sizes(
     static=64,
     gripper=32,
     mdt_overrides=dict(
-        hidden_dim=32, n_heads=4, n_encoder_layers=1, n_decoder_layers=1, alignment_projection_dim=16,
-        clip_text_model="MDT-Tiny-CLIP", clip_goal_image_model="MDT-Tiny-CLIP", clip_vision_model="MDT-Tiny-CLIP",
-        static_image_size=64, gripper_image_size=32,
+        hidden_dim=32,
+        n_heads=4,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        alignment_projection_dim=16,
+        clip_text_model="MDT-Tiny-CLIP",
+        clip_goal_image_model="MDT-Tiny-CLIP",
+        clip_vision_model="MDT-Tiny-CLIP",
+        static_image_size=64,
+        gripper_image_size=32,
     ),
-    diffusion_overrides=dict(down_dims=(16, 32), spatial_softmax_num_keypoints=4, diffusion_step_embed_dim=8, horizon=16, n_action_steps=8),
-    mtdit_overrides=dict(hidden_dim=32, num_layers=1, num_heads=2, timestep_embed_dim=16, image_resize_shape=(32, 32), image_crop_shape=(32, 32)),
-    clip_vision=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2, image_size=32, patch_size=16, projection_dim=32),
-    clip_text=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2, max_position_embeddings=77, vocab_size=49408, projection_dim=32),
+    diffusion_overrides=dict(
+        down_dims=(16, 32), spatial_softmax_num_keypoints=4, diffusion_step_embed_dim=8, horizon=16, n_action_steps=8
+    ),
+    mtdit_overrides=dict(
+        hidden_dim=32,
+        num_layers=1,
+        num_heads=2,
+        timestep_embed_dim=16,
+        image_resize_shape=(32, 32),
+        image_crop_shape=(32, 32),
+    ),
+    clip_vision=dict(
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        image_size=32,
+        patch_size=16,
+        projection_dim=32,
+    ),
+    clip_text=dict(
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        max_position_embeddings=77,
+        vocab_size=49408,
+        projection_dim=32,
+    ),
     matmul_n=256,
     train_batch=2,
     train_repeats=1,
@@ -136,7 +178,9 @@ def synchronize(device: torch.device) -> None:
 BUDGET_S = {"value": 60.0}
 
 
-def time_ms(fn: Callable[[], object], device: torch.device, repeats: int, warmup: int = 1, estimate_s: float | None = None) -> dict:
+def time_ms(
+    fn: Callable[[], object], device: torch.device, repeats: int, warmup: int = 1, estimate_s: float | None = None
+) -> dict:
     """Median (and min, all samples) of fn's wall time in ms, after `warmup` untimed calls.
 
     The repeats are cut so that they fit BUDGET_S (judged from the last warm-up call, or
@@ -263,8 +307,15 @@ def build_mdt(preset: str, sizes: Sizes, device: torch.device, **overrides):
     inputs, outputs = mdt_features(sizes)
     if preset == "cpu":  # the state preset: no cameras
         inputs = {k: v for k, v in inputs.items() if k in (STATE, ENV_STATE)}
-    kwargs = dict(preset=preset, input_features=inputs, output_features=outputs, device=device.type,
-                  clip_pretrained=None, voltron_path=None, num_inference_steps=10)
+    kwargs = dict(
+        preset=preset,
+        input_features=inputs,
+        output_features=outputs,
+        device=device.type,
+        clip_pretrained=None,
+        voltron_path=None,
+        num_inference_steps=10,
+    )
     kwargs.update(sizes.mdt_overrides)
     kwargs.update(overrides)
     config = MDTConfig(**kwargs)
@@ -287,16 +338,18 @@ def mdt_bench(preset: str, sizes: Sizes, device: torch.device) -> Bench:
     def train_batch(bs: int) -> dict:
         raw = {k: v.cpu() for k, v in observation(sizes, device, bs, seed=1).items()}
         g = torch.Generator().manual_seed(2)
-        raw.update({
-            GOAL_STATE: torch.randn(bs, STATE_DIM, generator=g),
-            GOAL_ENV_STATE: torch.randn(bs, ENV_STATE_DIM, generator=g),
-            GOAL_IMAGE: torch.rand(bs, 3, sizes.static, sizes.static, generator=g),
-            "action": torch.rand(bs, policy.config.chunk_size, ACTION_DIM, generator=g) * 2 - 1,
-            "action_is_pad": torch.zeros(bs, policy.config.chunk_size, dtype=torch.bool),
-            # Half the samples labelled: every sample gets the goal-image (state) pass, the labelled
-            # ones also the language pass and the alignment loss, as in MDT's training.
-            "task": [TASK_SENTENCE if i % 2 == 0 else "" for i in range(bs)],
-        })
+        raw.update(
+            {
+                GOAL_STATE: torch.randn(bs, STATE_DIM, generator=g),
+                GOAL_ENV_STATE: torch.randn(bs, ENV_STATE_DIM, generator=g),
+                GOAL_IMAGE: torch.rand(bs, 3, sizes.static, sizes.static, generator=g),
+                "action": torch.rand(bs, policy.config.chunk_size, ACTION_DIM, generator=g) * 2 - 1,
+                "action_is_pad": torch.zeros(bs, policy.config.chunk_size, dtype=torch.bool),
+                # Half the samples labelled: every sample gets the goal-image (state) pass, the labelled
+                # ones also the language pass and the alignment loss, as in MDT's training.
+                "task": [TASK_SENTENCE if i % 2 == 0 else "" for i in range(bs)],
+            }
+        )
         return pre(raw)
 
     return Bench(
@@ -354,8 +407,14 @@ def peer_bench(kind: str, steps: int | None, sizes: Sizes, device: torch.device)
         from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
         from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
-        config = DiffusionConfig(input_features=inputs, output_features=outputs, device=device.type,
-                                 pretrained_backbone_weights=None, **sizes.diffusion_overrides, **ten_steps_kwargs(steps))
+        config = DiffusionConfig(
+            input_features=inputs,
+            output_features=outputs,
+            device=device.type,
+            pretrained_backbone_weights=None,
+            **sizes.diffusion_overrides,
+            **ten_steps_kwargs(steps),
+        )
         policy = DiffusionPolicy(config)
         n_steps = policy.diffusion.num_inference_steps
     else:
@@ -366,8 +425,13 @@ def peer_bench(kind: str, steps: int | None, sizes: Sizes, device: torch.device)
             MultiTaskDiTPolicy,
         )
 
-        config = MultiTaskDiTConfig(input_features=inputs, output_features=outputs, device=device.type,
-                                    **sizes.mtdit_overrides, **ten_steps_kwargs(steps))
+        config = MultiTaskDiTConfig(
+            input_features=inputs,
+            output_features=outputs,
+            device=device.type,
+            **sizes.mtdit_overrides,
+            **ten_steps_kwargs(steps),
+        )
         with random_clip_from_pretrained(sizes):
             policy = MultiTaskDiTPolicy(config)
         n_steps = policy.objective.num_inference_steps
@@ -381,7 +445,10 @@ def peer_bench(kind: str, steps: int | None, sizes: Sizes, device: torch.device)
 
     if kind == "diffusion":
         # Offline mode of predict_action_chunk: the n_obs_steps history given in the batch.
-        stacked = {k: (v.unsqueeze(1).expand(-1, n_obs, *v.shape[1:]) if k in (STATE, STATIC, GRIPPER) else v) for k, v in frame.items()}
+        stacked = {
+            k: (v.unsqueeze(1).expand(-1, n_obs, *v.shape[1:]) if k in (STATE, STATIC, GRIPPER) else v)
+            for k, v in frame.items()
+        }
 
         def predict_chunk():
             policy.reset()
@@ -497,7 +564,9 @@ def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
         return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
 
     device = batch[next(k for k in batch if isinstance(batch[k], Tensor))].device
-    sigmas = get_schedule(config.noise_schedule)(config.num_inference_steps, config.sigma_min, config.sigma_max, device=device)
+    sigmas = get_schedule(config.noise_schedule)(
+        config.num_inference_steps, config.sigma_min, config.sigma_max, device=device
+    )
     x = torch.randn(1, config.chunk_size, config.action_feature.shape[0], device=device) * config.sigma_max
     return get_sampler(config.sampler)(denoise, x, sigmas)
 
@@ -522,7 +591,9 @@ def measure_mdt_reuse(bench: Bench, device: torch.device, repeats: int) -> dict:
 
     def step():
         """One denoising step given the encoded observation (the encoder too for sigma tokens)."""
-        context = state["context"] if state["context"] is not None else model.context(state["goal"], state["obs"], sigma)
+        context = (
+            state["context"] if state["context"] is not None else model.context(state["goal"], state["obs"], sigma)
+        )
         return model.denoiser_output(x, sigma, context)
 
     with torch.no_grad():
@@ -586,9 +657,15 @@ def measure_data_loading(sizes: Sizes, batch_size: int, num_workers: int, n_batc
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "play"
-        write_synthetic_play_dataset(root, num_episodes=sizes.dataset_episodes, frames_per_episode=sizes.dataset_frames, cameras=True)
-        dataset = LeRobotDataset("local/synthetic_play", root=root, delta_timestamps={"action": [i / FPS for i in range(10)]})
-        loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True)
+        write_synthetic_play_dataset(
+            root, num_episodes=sizes.dataset_episodes, frames_per_episode=sizes.dataset_frames, cameras=True
+        )
+        dataset = LeRobotDataset(
+            "local/synthetic_play", root=root, delta_timestamps={"action": [i / FPS for i in range(10)]}
+        )
+        loader = torch.utils.data.DataLoader(
+            dataset, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True
+        )
         iterator = iter(_cycle(loader))
         next(iterator)  # warm-up: workers start, decoders open
         start = time.perf_counter()
@@ -709,7 +786,9 @@ def measure_env_section(sizes: Sizes) -> dict:
             result[name] = measure_env(obs_type=obs_type, steps=steps)
         else:
             result[name] = measure_env_steps(obs_type, steps, sizes.env_resets)
-    result["parallel_both_cameras"] = [measure_vector_env(n, "pixels_agent_pos", sizes.env_vector_steps) for n in (1, 2)]
+    result["parallel_both_cameras"] = [
+        measure_vector_env(n, "pixels_agent_pos", sizes.env_vector_steps) for n in (1, 2)
+    ]
     return result
 
 
@@ -737,7 +816,9 @@ def compute_ratios(report: dict) -> dict:
     for mdt in (k for k in training if k.startswith("mdt_")):
         for peer in ("multi_task_dit_default", "diffusion_default"):
             if peer in training and mdt in training:
-                ratios[f"{mdt}/{peer}_train_samples_per_s"] = training[mdt]["samples_per_s"] / training[peer]["samples_per_s"]
+                ratios[f"{mdt}/{peer}_train_samples_per_s"] = (
+                    training[mdt]["samples_per_s"] / training[peer]["samples_per_s"]
+                )
     return ratios
 
 
@@ -747,7 +828,10 @@ def targets(report: dict) -> dict:
     for mdt in ("mdt_paper_d", "mdt_code_mdt", "mdt_cpu"):
         if f"multi_task_dit_default/{mdt}_per_chunk" in r:
             value = r[f"multi_task_dit_default/{mdt}_per_chunk"]
-            out[f"{mdt}: >=10x lower chunk latency than multi_task_dit (default)"] = {"value": value, "reached": value >= 10}
+            out[f"{mdt}: >=10x lower chunk latency than multi_task_dit (default)"] = {
+                "value": value,
+                "reached": value >= 10,
+            }
         if f"diffusion_default/{mdt}_per_chunk" in r:
             value = r[f"diffusion_default/{mdt}_per_chunk"]
             out[f"{mdt}: >=3x lower chunk latency than diffusion (default)"] = {"value": value, "reached": value >= 3}
@@ -781,11 +865,13 @@ def markdown(report: dict) -> str:
         ),
         f"Command: `{report['command']}`",
         "",
-        f"Matmul ({report['matmul']['n']}x{report['matmul']['n']} fp32): {_si(report['matmul']['flops_per_s'], 'FLOP/s')}",
+        f"Matmul ({report['matmul']['n']}x{report['matmul']['n']} fp32): "
+        f"{_si(report['matmul']['flops_per_s'], 'FLOP/s')}",
         "",
         "### Inference (batch 1)",
         "",
-        "| policy | denoising steps | chunk (actions predicted / executed) | ms per chunk | ms per executed action | params (trainable / frozen) | FLOPs per chunk | achieved FLOP/s | of matmul peak |",
+        "| policy | denoising steps | chunk (actions predicted / executed) | ms per chunk | ms per executed action "
+        "| params (trainable / frozen) | FLOPs per chunk | achieved FLOP/s | of matmul peak |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in report["inference"].items():
@@ -800,21 +886,36 @@ def markdown(report: dict) -> str:
             "",
             "### MDT: reuse of noise-independent work across denoising steps",
             "",
-            "| policy | once-per-chunk encoding ms | one denoising step ms | chunk with reuse ms | chunk without reuse ms | speed-up | chunk / (encoding + 1 step) | chunk / (encoding + 2 steps) | FLOPs without reuse |",
+            "| policy | once-per-chunk encoding ms | one denoising step ms | chunk with reuse ms "
+            "| chunk without reuse ms | speed-up | chunk / (encoding + 1 step) | chunk / (encoding + 2 steps) "
+            "| FLOPs without reuse |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in report["reuse"].items():
             lines.append(
-                f"| {name} | {r['encode_once_ms']:.1f} | {r['denoising_step_ms']:.2f} | {r['chunk_with_reuse_ms']:.1f} | "
-                f"{r['chunk_without_reuse_ms']:.1f} | {r['speedup_from_reuse']:.2f}x | {r['chunk_over_single_forward']:.2f} | "
+                f"| {name} | {r['encode_once_ms']:.1f} | {r['denoising_step_ms']:.2f} | "
+                f"{r['chunk_with_reuse_ms']:.1f} | {r['chunk_without_reuse_ms']:.1f} | "
+                f"{r['speedup_from_reuse']:.2f}x | {r['chunk_over_single_forward']:.2f} | "
                 f"{r['chunk_over_encode_plus_2_steps']:.2f} | {_si(r['flops_without_reuse'])} |"
             )
     if report.get("training"):
-        lines += ["", "### Training step (forward + backward + optimiser)", "", "| policy | batch | ms per step | samples/s |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "### Training step (forward + backward + optimiser)",
+            "",
+            "| policy | batch | ms per step | samples/s |",
+            "|---|---|---|---|",
+        ]
         for name, r in report["training"].items():
             lines.append(f"| {name} | {r['batch_size']} | {r['step_ms']:.0f} | {r['samples_per_s']:.2f} |")
     if report.get("data_loading"):
-        lines += ["", "### Data loading (MDT batches: both cameras, state, 10-action chunks)", "", "| batch | workers | samples/s |", "|---|---|---|"]
+        lines += [
+            "",
+            "### Data loading (MDT batches: both cameras, state, 10-action chunks)",
+            "",
+            "| batch | workers | samples/s |",
+            "|---|---|---|",
+        ]
         for r in report["data_loading"]:
             lines.append(f"| {r['batch_size']} | {r['num_workers']} | {r['samples_per_s']:.1f} |")
     env = report.get("env")
@@ -938,7 +1039,9 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per measurement (median reported)")
     parser.add_argument("--output-dir", default="outputs/benchmark", help="where benchmark.json and benchmark.md go")
@@ -947,7 +1050,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", help="tiny sizes everywhere (tests, smoke runs)")
     parser.add_argument("--policies", nargs="*", choices=list(POLICIES), help="a subset of the policies (default all)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
-    parser.add_argument("--budget-s", type=float, default=60.0, help="wall-clock budget per measurement: fewer repeats for slow ones (min 1)")
+    parser.add_argument(
+        "--budget-s",
+        type=float,
+        default=60.0,
+        help="wall-clock budget per measurement: fewer repeats for slow ones (min 1)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.add_argument("--command", default=None, help=argparse.SUPPRESS)
     return parser.parse_args(argv)

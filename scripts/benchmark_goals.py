@@ -54,7 +54,12 @@ def to_baseline_batch(batch: dict, policy: MDTPolicy) -> dict:
     """Split (B, 2, ...) observations into the current frame and the goal frame."""
     out = dict(batch)
     for key, value in batch.items():
-        if key.startswith("observation.") and isinstance(value, torch.Tensor) and value.ndim >= 2 and not key.endswith("_is_pad"):
+        if (
+            key.startswith("observation.")
+            and isinstance(value, torch.Tensor)
+            and value.ndim >= 2
+            and not key.endswith("_is_pad")
+        ):
             out[key] = value[:, 0]
             if key in policy.camera_keys and "static" in key:
                 out[GOAL_IMAGE] = value[:, 1]
@@ -108,10 +113,19 @@ def main() -> None:
                 config.camera_keys = []
             ours = MDTPolicy(config, dataset_meta=meta, dataset_stats=meta.stats).to(args.device)
             pre, _ = make_mdt_pre_post_processors(config, dataset_stats=meta.stats)
-            row = {"ours": measure(ours, pre, loader(root, meta, config, None, args.batch_size), args.steps, False, args.device)}
+            row = {
+                "ours": measure(
+                    ours, pre, loader(root, meta, config, None, args.batch_size), args.steps, False, args.device
+                )
+            }
             baseline = MDTPolicy(config, dataset_stats=meta.stats).to(args.device)
             row["delta_indices"] = measure(
-                baseline, pre, loader(root, meta, config, BASELINE_OFFSET, args.batch_size), args.steps, True, args.device
+                baseline,
+                pre,
+                loader(root, meta, config, BASELINE_OFFSET, args.batch_size),
+                args.steps,
+                True,
+                args.device,
             )
             row["ratio_train"] = row["ours"]["train_samples_per_s"] / row["delta_indices"]["train_samples_per_s"]
             row["ratio_load"] = row["ours"]["load_samples_per_s"] / row["delta_indices"]["load_samples_per_s"]
@@ -119,12 +133,15 @@ def main() -> None:
             print(preset, json.dumps(row, indent=1), flush=True)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(results, indent=2))
-    print("| preset | ours train samples/s | delta-indices train samples/s | ratio | ours load/s | delta load/s | ratio |")
+    print(
+        "| preset | ours train samples/s | delta-indices train samples/s | ratio | ours load/s | delta load/s | ratio |"
+    )
     print("|---|---|---|---|---|---|---|")
     for preset, r in results.items():
         print(
             f"| {preset} | {r['ours']['train_samples_per_s']:.1f} | {r['delta_indices']['train_samples_per_s']:.1f} | "
-            f"{r['ratio_train']:.2f}x | {r['ours']['load_samples_per_s']:.0f} | {r['delta_indices']['load_samples_per_s']:.0f} | "
+            f"{r['ratio_train']:.2f}x | {r['ours']['load_samples_per_s']:.0f} | "
+            f"{r['delta_indices']['load_samples_per_s']:.0f} | "
             f"{r['ratio_load']:.2f}x |"
         )
 

@@ -136,9 +136,7 @@ def load_scene_ranges(split_dir: Path) -> dict[str, tuple[int, int]] | None:
     for key, bounds in info.items():
         match = SCENE_INFO_KEY.fullmatch(str(key))
         if match is None or match.group(1) not in SCENES:
-            raise ValueError(
-                f"{path}: unknown scene {key!r}; expected calvin_scene_ followed by one of {SCENES}"
-            )
+            raise ValueError(f"{path}: unknown scene {key!r}; expected calvin_scene_ followed by one of {SCENES}")
         first, last = (int(v) for v in np.asarray(bounds).reshape(-1))
         ranges[match.group(1)] = (first, last)
     return ranges
@@ -327,9 +325,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repo-id", required=True, help="dataset name, e.g. user/calvin_d_training")
     parser.add_argument("--depth", action="store_true", help="also store depth_static and depth_gripper")
     parser.add_argument("--max-episodes", type=int, default=None, help="convert only the first N segments")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="replace an existing dataset at --output-root"
-    )
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --output-root")
     parser.add_argument(
         "--scene",
         choices=SCENES,

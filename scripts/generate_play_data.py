@@ -101,7 +101,8 @@ def generate(
                 for first in range(0, len(lengths), ROUND_EPISODES):
                     chunk = lengths[first : first + ROUND_EPISODES]
                     weights = task_weights(completed_tasks)
-                    jobs = [(scene, n, s, cameras, weights) for n, s in zip(chunk, seeds.spawn(len(chunk)))]
+                    episode_seeds = seeds.spawn(len(chunk))
+                    jobs = [(scene, n, s, cameras, weights) for n, s in zip(chunk, episode_seeds, strict=True)]
                     for episode in pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs):
                         if episode.num_frames == 0:
                             continue

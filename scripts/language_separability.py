@@ -51,8 +51,10 @@ def main(argv: list[str] | None = None) -> None:
     for row in rows:
         print(f"| {row['task']} | {row['own']:.2f} | {row['nearest_other']} | {row['other']:.2f} |")
     confused = [row["task"] for row in rows if row["other"] >= row["own"]]
-    print(f"\n{len(confused)} of {len(rows)} evaluation sentences lie at least as near another task's paraphrases: "
-          + ", ".join(confused))
+    print(
+        f"\n{len(confused)} of {len(rows)} evaluation sentences lie at least as near another task's paraphrases: "
+        + ", ".join(confused)
+    )
 
 
 if __name__ == "__main__":

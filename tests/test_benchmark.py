@@ -17,7 +17,9 @@ def bench():
 
 def test_quick_run_writes_json_and_markdown_with_ratios(bench, tmp_path):
     policies = ["mdt_code_mdt", "diffusion_ddim10", "multi_task_dit_ddim10"]
-    args = bench.parse_args(["--quick", "--repeats", "1", "--skip-env", "--quiet", "--output-dir", str(tmp_path), "--policies", *policies])
+    args = bench.parse_args(
+        ["--quick", "--repeats", "1", "--skip-env", "--quiet", "--output-dir", str(tmp_path), "--policies", *policies]
+    )
     report = bench.run(args)
 
     saved = json.loads((tmp_path / "benchmark.json").read_text())
@@ -44,7 +46,9 @@ def test_quick_run_writes_json_and_markdown_with_ratios(bench, tmp_path):
 
     ratios = saved["ratios"]
     key = "multi_task_dit_ddim10/mdt_code_mdt_per_chunk"
-    assert ratios[key] == pytest.approx(saved["inference"]["multi_task_dit_ddim10"]["chunk_ms"] / saved["inference"]["mdt_code_mdt"]["chunk_ms"])
+    assert ratios[key] == pytest.approx(
+        saved["inference"]["multi_task_dit_ddim10"]["chunk_ms"] / saved["inference"]["mdt_code_mdt"]["chunk_ms"]
+    )
     assert "diffusion_ddim10/mdt_code_mdt_per_action" in ratios
     assert any("mdt_code_mdt: chunk <= 2x single forward" in k for k in saved["targets"])
     assert [r["num_workers"] for r in saved["data_loading"]] == [0, 2]
@@ -68,17 +72,37 @@ def test_mdt_without_reuse_samples_the_same_chunk(bench):
 
 def test_targets_and_markdown_from_a_report(bench):
     report = {
-        "machine": {"cpu": "x", "cores": 2, "torch_threads": 2, "torch": "2", "device": "cpu", "load_average_start": "1"},
+        "machine": {
+            "cpu": "x",
+            "cores": 2,
+            "torch_threads": 2,
+            "torch": "2",
+            "device": "cpu",
+            "load_average_start": "1",
+        },
         "command": "python scripts/benchmark.py",
         "matmul": {"n": 8, "flops_per_s": 1e9},
         "inference": {
-            name: {"chunk_ms": ms, "action_ms": ms / 10, "n_action_steps": 10, "chunk_size": 10, "denoising_steps": 10,
-                   "params": {"trainable": 1, "frozen": 0}, "flops_per_chunk": 1, "achieved_flops_per_s": 1, "fraction_of_matmul_peak": 0.5}
+            name: {
+                "chunk_ms": ms,
+                "action_ms": ms / 10,
+                "n_action_steps": 10,
+                "chunk_size": 10,
+                "denoising_steps": 10,
+                "params": {"trainable": 1, "frozen": 0},
+                "flops_per_chunk": 1,
+                "achieved_flops_per_s": 1,
+                "fraction_of_matmul_peak": 0.5,
+            }
             for name, ms in (("mdt_code_mdt", 10.0), ("multi_task_dit_default", 200.0), ("diffusion_default", 20.0))
         },
         "reuse": {},
-        "env": {"both_cameras": {"steps_per_s": 70.0, "reset_ms": 1.0}, "static_camera": {"steps_per_s": 90.0, "reset_ms": 1.0},
-                "state_only": {"steps_per_s": 300.0, "reset_ms": 1.0}, "parallel_both_cameras": [{"n_envs": 1, "env_steps_per_s": 60.0}]},
+        "env": {
+            "both_cameras": {"steps_per_s": 70.0, "reset_ms": 1.0},
+            "static_camera": {"steps_per_s": 90.0, "reset_ms": 1.0},
+            "state_only": {"steps_per_s": 300.0, "reset_ms": 1.0},
+            "parallel_both_cameras": [{"n_envs": 1, "env_steps_per_s": 60.0}],
+        },
     }
     report["ratios"] = bench.compute_ratios(report)
     assert report["ratios"]["multi_task_dit_default/mdt_code_mdt_per_chunk"] == pytest.approx(20.0)
@@ -86,7 +110,10 @@ def test_targets_and_markdown_from_a_report(bench):
     t = report["targets"]
     assert t["mdt_code_mdt: >=10x lower chunk latency than multi_task_dit (default)"]["reached"]
     assert not t["mdt_code_mdt: >=3x lower chunk latency than diffusion (default)"]["reached"]
-    assert t["gym_calvin >= 60 steps/s, both cameras"]["reached"] and not t["gym_calvin >= 400 steps/s, state only"]["reached"]
+    assert (
+        t["gym_calvin >= 60 steps/s, both cameras"]["reached"]
+        and not t["gym_calvin >= 400 steps/s, state only"]["reached"]
+    )
     assert "| state_only | 300.0 |" in bench.markdown(report)
 
 

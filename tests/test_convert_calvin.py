@@ -68,9 +68,7 @@ def calvin_frame(frame_id: int, scene: str, dtype) -> dict[str, np.ndarray]:
     }
 
 
-def write_calvin_split(
-    split_dir: Path, scene_info: dict | None = SCENE_INFO, scene: str | None = None
-) -> Path:
+def write_calvin_split(split_dir: Path, scene_info: dict | None = SCENE_INFO, scene: str | None = None) -> Path:
     """A CALVIN split; frames of the first segment in float64, the others in float32."""
     split_dir.mkdir(parents=True)
     for k, (start, end) in enumerate(SEGMENTS):
@@ -207,9 +205,7 @@ def test_scene_flag_overrides_scene_info(tmp_path):
     convert_calvin.convert(split, root, REPO_ID, max_episodes=1, scene="C")
     item = LeRobotDataset(REPO_ID, root=root)[0]
     red = item[ENVIRONMENT_STATE].numpy()[6:12]
-    np.testing.assert_allclose(
-        red, COLOR_CODE["red"] + np.arange(6) + sorted(SEGMENTS)[0][0] / 1000, rtol=1e-6
-    )
+    np.testing.assert_allclose(red, COLOR_CODE["red"] + np.arange(6) + sorted(SEGMENTS)[0][0] / 1000, rtol=1e-6)
 
 
 def _remove_frame(split: Path) -> str:
@@ -275,9 +271,7 @@ def test_cli_reports_bad_input_as_an_error(tmp_path):
     split = write_calvin_split(tmp_path / "training")
     _remove_annotations(split)
     with pytest.raises(SystemExit, match="auto_lang_ann.npy"):
-        convert_calvin.main(
-            ["--input", str(split), "--output-root", str(tmp_path / "out"), "--repo-id", REPO_ID]
-        )
+        convert_calvin.main(["--input", str(split), "--output-root", str(tmp_path / "out"), "--repo-id", REPO_ID])
     assert not (tmp_path / "out").exists()
 
 

@@ -221,6 +221,7 @@ def test_ancestral_step_splits_the_variance():
 
 def test_ancestral_sampler_is_reproducible_and_seed_dependent():
     x, sigmas = initial_noise(n=64), edm.exponential_schedule(5, 0.01, SIGMA_MAX, dtype=torch.float64)
+
     def run(seed):
         return edm.sample_euler_ancestral(gaussian_denoiser, x, sigmas, generator=torch.Generator().manual_seed(seed))
 

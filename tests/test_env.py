@@ -327,11 +327,12 @@ def test_chain_switches_instruction_and_rewards_each_real_success():
         assert (reward, info["completed"]) == (1.0, 2)
         assert env.task_description == EVAL_SENTENCES[tasks[2]]
 
-        for step in range(SUBTASK_MAX_STEPS):
+        steps = 0
+        terminated = False
+        while not terminated and steps < SUBTASK_MAX_STEPS:
             _, reward, terminated, truncated, info = env.step(STILL)
-            if terminated:
-                break
-        assert step == SUBTASK_MAX_STEPS - 1, "a subtask times out after 360 steps"
+            steps += 1
+        assert (steps, terminated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
         assert (reward, truncated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
     finally:
         env.close()

@@ -52,10 +52,23 @@ def check_language(root: Path, dataset: LeRobotDataset) -> int:
 
 def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
     root = tmp_path / "play"
-    script.main([
-        "--output-root", str(root), "--repo-id", "test/play", "--num-frames", "500",
-        "--episode-length", "250", "--labelled-fraction", "1.0", "--state-only", "--seed", "3",
-    ])
+    script.main(
+        [
+            "--output-root",
+            str(root),
+            "--repo-id",
+            "test/play",
+            "--num-frames",
+            "500",
+            "--episode-length",
+            "250",
+            "--labelled-fraction",
+            "1.0",
+            "--state-only",
+            "--seed",
+            "3",
+        ]
+    )
     dataset = LeRobotDataset("test/play", root=root)
     assert dataset.fps == 30
     # Episodes end after their last whole task attempt, so 500 frames take more than two of 250.
@@ -81,7 +94,13 @@ def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
 
 def test_camera_run_records_both_images_and_default_density(script, tmp_path):
     root = script.generate(
-        tmp_path / "play_cams", "test/play_cams", scene="A", num_episodes=1, episode_length=90, seed=1, cameras=True,
+        tmp_path / "play_cams",
+        "test/play_cams",
+        scene="A",
+        num_episodes=1,
+        episode_length=90,
+        seed=1,
+        cameras=True,
         progress=False,
     )
     dataset = LeRobotDataset("test/play_cams", root=root)
@@ -128,7 +147,9 @@ def fake_play_episodes(completions: list[int], length: int):
     played = iter(completions)
 
     def play(job):
-        frames = {key: np.zeros((length, *spec["shape"]), np.float32) for key, spec in play_features(cameras=False).items()}
+        frames = {
+            key: np.zeros((length, *spec["shape"]), np.float32) for key, spec in play_features(cameras=False).items()
+        }
         ends = np.linspace(70, length - 1, next(played), dtype=int)
         windows = [LanguageWindow(end - 63, end, "open_drawer", "pull the drawer open") for end in ends]
         return PlayEpisode(frames, windows, [(int(end), "open_drawer") for end in ends])
@@ -143,9 +164,16 @@ def test_generator_labels_the_asked_density_when_completions_come_in_bursts(scri
     # All 2,400 frames are within LEAD_FRAMES: the burst is labelled until the asked 24 are reached.
     monkeypatch.setattr(script, "play_episode_job", fake_play_episodes([5] * 6 + [1] * 6, 200))
     root = tmp_path / "play"
-    script.generate(root, "test/play", num_frames=2400 if size == "--num-frames" else None,
-                    num_episodes=12 if size == "--num-episodes" else None, episode_length=200,
-                    labelled_fraction=0.01, cameras=False, progress=False)
+    script.generate(
+        root,
+        "test/play",
+        num_frames=2400 if size == "--num-frames" else None,
+        num_episodes=12 if size == "--num-episodes" else None,
+        episode_length=200,
+        labelled_fraction=0.01,
+        cameras=False,
+        progress=False,
+    )
     windows = read_language_annotations(root)
     assert len(windows) == 24
     per_episode = windows["episode_index"].value_counts().reindex(range(12), fill_value=0).tolist()

@@ -35,12 +35,26 @@ def test_policy_trained_with_lerobot_train_follows_state_and_language_goals(tmp_
     out = tmp_path / "train"
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
-        "--policy.type=mdt", "--policy.preset=cpu", "--policy.hidden_dim=64", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=2", "--policy.device=cpu", "--policy.scheduler_warmup_steps=20",
-        "--policy.goal_min_window=5", "--policy.goal_max_window=20", "--policy.goal_action_offset=5",
-        "--dataset.repo_id=local/synthetic_play", f"--dataset.root={root}",
-        "--steps=300", "--batch_size=32", "--save_freq=300", "--log_freq=100", "--num_workers=0",
-        f"--output_dir={out}", "--wandb.enable=false", "--seed=0",
+        "--policy.type=mdt",
+        "--policy.preset=cpu",
+        "--policy.hidden_dim=64",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=2",
+        "--policy.device=cpu",
+        "--policy.scheduler_warmup_steps=20",
+        "--policy.goal_min_window=5",
+        "--policy.goal_max_window=20",
+        "--policy.goal_action_offset=5",
+        "--dataset.repo_id=local/synthetic_play",
+        f"--dataset.root={root}",
+        "--steps=300",
+        "--batch_size=32",
+        "--save_freq=300",
+        "--log_freq=100",
+        "--num_workers=0",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+        "--seed=0",
     ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-4000:]
@@ -60,15 +74,22 @@ def test_policy_trained_with_lerobot_train_follows_state_and_language_goals(tmp_
         "observation.environment_state": torch.stack([f["observation.environment_state"] for f in frames]),
     }
     torch.manual_seed(0)
-    by_state = policy.predict_action_chunk(pre({
-        **batch,
-        "task": [""] * len(frames),
-        "observation.goal.state": torch.stack([g["observation.state"] for g in goals]),
-        "observation.goal.environment_state": torch.stack([g["observation.environment_state"] for g in goals]),
-    }))
+    by_state = policy.predict_action_chunk(
+        pre(
+            {
+                **batch,
+                "task": [""] * len(frames),
+                "observation.goal.state": torch.stack([g["observation.state"] for g in goals]),
+                "observation.goal.environment_state": torch.stack([g["observation.environment_state"] for g in goals]),
+            }
+        )
+    )
     by_language = policy.predict_action_chunk(pre({**batch, "task": [sentences[int(t)] for t in truth]}))
     state_accuracy = (direction_index(by_state[..., :2].mean(1)) == truth).float().mean().item()
     language_accuracy = (direction_index(by_language[..., :2].mean(1)) == truth).float().mean().item()
-    print(f"goal-following accuracy (chance {CHANCE:.0%}): goal state {state_accuracy:.0%}, language {language_accuracy:.0%}")
+    print(
+        f"goal-following accuracy (chance {CHANCE:.0%}): "
+        f"goal state {state_accuracy:.0%}, language {language_accuracy:.0%}"
+    )
     assert state_accuracy > 2 * CHANCE
     assert language_accuracy > 2 * CHANCE

@@ -60,8 +60,11 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
     assert (dataset / ".mdt_goal_cache").is_dir()  # goal frames cached next to the dataset, not in the checkpoint
 
     log = run(
-        [f"--config_path={output / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}",
-         "--resume=true", "--steps=6"],
+        [
+            f"--config_path={output / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}",
+            "--resume=true",
+            "--steps=6",
+        ],
         cwd=tmp_path,
     )
     assert "Resuming" in log or "resum" in log.lower()

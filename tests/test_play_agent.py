@@ -46,8 +46,16 @@ def test_rel_action_is_calvins_clipped_and_wrapped_difference():
 
 
 def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
-    holding = {"led": 0, "lightbulb": 0, "slider": "left", "drawer": "closed", "grasped": 1,
-               "red_block": "grasped", "blue_block": "table", "pink_block": "slider_right"}
+    holding = {
+        "led": 0,
+        "lightbulb": 0,
+        "slider": "left",
+        "drawer": "closed",
+        "grasped": 1,
+        "red_block": "grasped",
+        "blue_block": "table",
+        "pink_block": "slider_right",
+    }
     assert "place_in_slider" in play_tasks(holding)  # the open (left) side is empty
     crowded = {**holding, "pink_block": "slider_left"}
     assert "place_in_slider" in applicable_tasks(crowded)
@@ -58,8 +66,16 @@ def test_play_never_puts_a_second_block_on_the_open_side_of_the_cabinet():
 def test_play_never_lifts_a_block_it_could_not_put_anywhere():
     # Drawer closed, the open (right) cabinet side taken, no other block on the table: a lifted pink
     # block could be neither placed nor stacked, and CALVIN has no task that puts it back down.
-    cornered = {"led": 0, "lightbulb": 1, "slider": "right", "drawer": "closed", "grasped": 0,
-                "red_block": "slider_left", "blue_block": "slider_right", "pink_block": "table"}
+    cornered = {
+        "led": 0,
+        "lightbulb": 1,
+        "slider": "right",
+        "drawer": "closed",
+        "grasped": 0,
+        "red_block": "slider_left",
+        "blue_block": "slider_right",
+        "pink_block": "table",
+    }
     assert "lift_pink_block_table" in applicable_tasks(cornered)
     assert "lift_pink_block_table" not in play_tasks(cornered)
     assert "rotate_pink_block_left" in play_tasks(cornered)
@@ -101,8 +117,16 @@ def test_play_statistics_count_every_attempt_of_the_play_episodes():
 
 
 # A sample of task families: joints, lights, blocks on the table, in the cabinet and in the gripper.
-SAMPLE_TASKS = ("open_drawer", "move_slider_left", "turn_on_lightbulb", "turn_off_led",
-                "lift_red_block_table", "push_blue_block_left", "rotate_pink_block_right", "stack_block")
+SAMPLE_TASKS = (
+    "open_drawer",
+    "move_slider_left",
+    "turn_on_lightbulb",
+    "turn_off_led",
+    "lift_red_block_table",
+    "push_blue_block_left",
+    "rotate_pink_block_right",
+    "stack_block",
+)
 
 
 def test_agent_solves_a_sample_of_tasks_under_their_oracles():
@@ -267,7 +291,9 @@ def test_drawer_and_door_moves_need_calvins_threshold_of_travel():
     try:
         agent = PlayAgent(env, np.random.default_rng(0))
         _reset_with(env, drawer=0.11, slider=0.14)  # half way: neither way has 0.12 m / 0.15 m left
-        assert not any(agent.feasible(t) for t in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"))
+        assert not any(
+            agent.feasible(t) for t in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right")
+        )
         _reset_with(env, drawer=0.0, slider=0.0)
         assert agent.feasible("open_drawer") and agent.feasible("move_slider_left")
         assert not agent.feasible("close_drawer") and not agent.feasible("move_slider_right")

@@ -38,7 +38,12 @@ def test_preset_sets_fields_and_explicit_values_win():
     assert (abcd.hidden_dim, abcd.n_decoder_layers, abcd.n_heads) == (768, 7, 12)
     assert MDTConfig(preset="paper_abcd", n_decoder_layers=3).n_decoder_layers == 3
     cli = draccus.parse(MDTConfig, args=["--preset=code_mdt", "--hidden_dim=256"])
-    assert (cli.preset, cli.hidden_dim, cli.sigma_conditioning, cli.vision_encoder) == ("code_mdt", 256, "adaln", "resnet18")
+    assert (cli.preset, cli.hidden_dim, cli.sigma_conditioning, cli.vision_encoder) == (
+        "code_mdt",
+        256,
+        "adaln",
+        "resnet18",
+    )
     assert MDTConfig().push_to_hub is False
 
 
@@ -62,8 +67,10 @@ def test_unknown_preset_and_bad_choices_are_named():
 @pytest.mark.parametrize(("preset", "paper_count"), [("paper_d", 86.2e6), ("paper_abcd", 98.0e6)])
 def test_trainable_parameters_match_the_paper_table_3(preset, paper_count):
     config = MDTConfig(
-        preset=preset, input_features=tiny_config("code_mdt").input_features,
-        output_features=tiny_config().output_features, clip_pretrained=None,
+        preset=preset,
+        input_features=tiny_config("code_mdt").input_features,
+        output_features=tiny_config().output_features,
+        clip_pretrained=None,
     )
     policy = MDTPolicy(config)
     trainable = policy.trainable_parameter_count()
@@ -121,7 +128,7 @@ def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_toke
         policy, pre, _ = tiny_policy(preset)
         policy.eval()
         calls = []
-        policy.acting_model().encoder.register_forward_hook(lambda *_: calls.append(1))
+        policy.acting_model().encoder.register_forward_hook(lambda *_, calls=calls: calls.append(1))
         policy.predict_action_chunk(pre(raw_batch(policy.config)))
         assert len(calls) == expected, preset
 

@@ -212,9 +212,7 @@ def test_initial_scene_obs_rejects_bad_states():
     with pytest.raises(ValueError, match="red_block='shelf'"):
         initial_scene_obs({**state, "red_block": "shelf"}, "D", rng)
     with pytest.raises(ValueError, match="block slots"):
-        initial_scene_obs(
-            {**state, "red_block": "table", "blue_block": "table", "pink_block": "table"}, "D", rng
-        )
+        initial_scene_obs({**state, "red_block": "table", "blue_block": "table", "pink_block": "table"}, "D", rng)
     with pytest.raises(ValueError, match="impossible grasp"):
         initial_scene_obs({**state, "red_block": "grasped", "grasped": 0}, "D", rng)
     with pytest.raises(ValueError, match="valid scenes"):

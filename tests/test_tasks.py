@@ -16,9 +16,7 @@ YAW = np.pi / 2
 
 def block(x: float, contacts=(DESK,)) -> BlockState:
     """A block at rest on the desk front at `x`, turned 90 deg like CALVIN's start blocks."""
-    return BlockState(
-        pos=np.array([x, -0.1, 0.46]), euler=np.array([0.0, 0.0, YAW]), contacts=frozenset(contacts)
-    )
+    return BlockState(pos=np.array([x, -0.1, 0.46]), euler=np.array([0.0, 0.0, YAW]), contacts=frozenset(contacts))
 
 
 def scene(**changes) -> SceneState:
@@ -60,9 +58,7 @@ def test_nothing_is_done_without_change():
 
 
 def test_relative_rotation_is_world_frame_and_wraps():
-    x, y, z = relative_rotation_deg(
-        np.array([0.0, 0.0, np.radians(170)]), np.array([0.0, 0.0, np.radians(-120)])
-    )
+    x, y, z = relative_rotation_deg(np.array([0.0, 0.0, np.radians(170)]), np.array([0.0, 0.0, np.radians(-120)]))
     assert z == pytest.approx(70) and abs(x) < 1e-9 and abs(y) < 1e-9
     # Rolling a block that is turned 90 deg about z tips it about world y, which is what counts.
     x, y, z = relative_rotation_deg(np.array([0.0, 0.0, YAW]), np.array([np.radians(20), 0.0, YAW]))
@@ -73,9 +69,7 @@ def test_relative_rotation_is_world_frame_and_wraps():
 @pytest.mark.parametrize(("direction", "sign"), [("left", 1), ("right", -1)])
 def test_rotate_fires_on_a_turn_and_not_on_near_misses(color, direction, sign):
     start = scene()
-    turned = with_block(
-        start, color, euler=[0, 0, YAW + sign * np.radians(70)], pos=start.blocks[color].pos + 0.05
-    )
+    turned = with_block(start, color, euler=[0, 0, YAW + sign * np.radians(70)], pos=start.blocks[color].pos + 0.05)
     assert done_tasks(start, turned) == {f"rotate_{color}_block_{direction}"}
     task = f"rotate_{color}_block_{direction}"
     near_misses = [
@@ -102,13 +96,9 @@ def test_push_fires_on_a_slide_and_not_on_near_misses(color, direction, sign):
         f"push_{color}_block_{direction}"
     }
     task = f"push_{color}_block_{direction}"
-    assert not is_task_done(
-        task, start, with_block(start, color, pos=start.blocks[color].pos + [sign * 0.09, 0, 0])
-    )
+    assert not is_task_done(task, start, with_block(start, color, pos=start.blocks[color].pos + [sign * 0.09, 0, 0]))
     assert not is_task_done(task, start, with_block(start, color, pos=moved, contacts=[ROBOT]))  # lifted
-    assert not is_task_done(
-        task, with_block(start, color, contacts=[DESK, SHELF]), with_block(start, color, pos=moved)
-    )
+    assert not is_task_done(task, with_block(start, color, contacts=[DESK, SHELF]), with_block(start, color, pos=moved))
     assert not is_task_done(
         f"push_{color}_block_{'left' if sign > 0 else 'right'}", start, with_block(start, color, pos=moved)
     )
@@ -137,9 +127,7 @@ def test_joint_tasks_fire_past_their_threshold_only(joint, change, task):
 def test_lift_fires_when_held_up_from_its_surface(color, surface, part, lift):
     start = with_block(scene(), color, contacts=[part])
     up = start.blocks[color].pos + [0, 0, lift]
-    assert done_tasks(start, with_block(start, color, pos=up, contacts=[ROBOT])) == {
-        f"lift_{color}_block_{surface}"
-    }
+    assert done_tasks(start, with_block(start, color, pos=up, contacts=[ROBOT])) == {f"lift_{color}_block_{surface}"}
     task = f"lift_{color}_block_{surface}"
     low = start.blocks[color].pos + [0, 0, lift - 0.02]
     assert not is_task_done(task, start, with_block(start, color, pos=low, contacts=[ROBOT]))
@@ -189,9 +177,7 @@ def test_stack_fires_on_a_block_resting_on_blocks_only():
     stacked = with_block(start, "red", contacts=["blue_block"], lin_vel=[0.2, 0, -0.3])
     stacked = with_block(stacked, "blue", contacts=[DESK, "red_block"])
     assert done_tasks(start, stacked) == {"stack_block"}
-    assert not is_task_done(
-        "stack_block", start, with_block(stacked, "red", lin_vel=[0, 0, -1.5])
-    )  # still falling
+    assert not is_task_done("stack_block", start, with_block(stacked, "red", lin_vel=[0, 0, -1.5]))  # still falling
     assert not is_task_done("stack_block", start, with_block(stacked, "red", contacts=["blue_block", DESK]))
     assert not is_task_done("stack_block", with_block(start, "red", contacts=[ROBOT, "blue_block"]), stacked)
 
@@ -202,9 +188,7 @@ def test_unstack_fires_when_the_top_block_leaves_the_stack():
     apart = with_block(with_block(start, "red", contacts=[DESK]), "blue", contacts=[DESK])
     assert done_tasks(start, apart) == {"unstack_block"}
     assert not is_task_done("unstack_block", start, with_block(apart, "red", contacts=[ROBOT, "blue_block"]))
-    assert not is_task_done(
-        "unstack_block", with_block(start, "red", lin_vel=[0, 0, 1.2]), apart
-    )  # was moving
+    assert not is_task_done("unstack_block", with_block(start, "red", lin_vel=[0, 0, 1.2]), apart)  # was moving
     # A top block the robot already holds at the start is not resting on blocks only.
     assert not is_task_done("unstack_block", with_block(start, "red", contacts=["blue_block", ROBOT]), apart)
 
