@@ -4,5 +4,5 @@ Importing it registers the `mdt` policy (config, policy class, processor steps) 
 `calvin` env type with its gym ids.
 """
 
-import gym_calvin  # noqa: F401  registers env type "calvin" and the gym_calvin/* ids
+import gym_calvin.env_config  # noqa: F401  registers env type "calvin" (and, through gym_calvin, the gym ids)
 import lerobot_mdt  # noqa: F401  registers policy type "mdt" and its processor steps

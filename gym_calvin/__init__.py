@@ -1,35 +1,34 @@
 """The CALVIN tabletop (Mees et al. 2022) as a Gymnasium env, built from our own procedural assets.
 
+Layers, each importing only the ones above it in this list:
+- `gym_calvin.sim`: the simulator (assets with every per-scene fact, robot, scene, the scene-state
+  snapshot the oracles read);
+- `gym_calvin.protocol`: CALVIN's benchmark protocol (task oracles, symbolic chains and start
+  states, language, results tables), free of PyBullet;
+- `gym_calvin.env`: `CalvinEnv`, one task or CALVIN's 5-task chains with language goals;
+- `gym_calvin.play`: the scripted play agent; `gym_calvin.data`: play datasets (schema, writer,
+  generation, conversion of the real CALVIN data, synthetic data for tests);
+- `gym_calvin.goal_images` and `gym_calvin.env_config`: goal images as a wrapper, and LeRobot's
+  `calvin` env type.
+
 Importing the package registers the gym ids `gym_calvin/long_horizon` and `gym_calvin/<task>` for
-each of CALVIN's 34 tasks, and LeRobot's `calvin` env type (`--env.task=long_horizon`,
-`all_tasks` or a comma-separated task list; `--env.goal_type=language` or `image`).
+each of CALVIN's 34 tasks (`gym.make(id, goal_type="image")` adds goal images) and imports nothing
+heavier than the protocol; importing `gym_calvin.env_config` registers LeRobot's `calvin` env type
+(`lerobot_policy_mdt`, the module LeRobot's plugin discovery imports, does).
 """
 
 import gymnasium as gym
 
-from gym_calvin.env import LONG_HORIZON, CalvinEnv, chain_index
-from gym_calvin.env_config import ALL_TASKS, CalvinEnvConfig, max_episode_steps
-from gym_calvin.scene import from_rgb_order, to_rgb_order
-from gym_calvin.sequences import get_sequences
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences, max_episode_steps
+from gym_calvin.protocol.tasks import TASK_NAMES
 
-__all__ = [
-    "ALL_TASKS",
-    "LONG_HORIZON",
-    "TASK_NAMES",
-    "CalvinEnv",
-    "CalvinEnvConfig",
-    "chain_index",
-    "from_rgb_order",
-    "get_sequences",
-    "to_rgb_order",
-]
+__all__ = ["LONG_HORIZON", "TASK_NAMES", "chain_index", "get_sequences", "max_episode_steps"]
 
 for _task in (LONG_HORIZON, *TASK_NAMES):
     if f"gym_calvin/{_task}" not in gym.registry:
         gym.register(
             id=f"gym_calvin/{_task}",
-            entry_point="gym_calvin.env:CalvinEnv",
+            entry_point="gym_calvin.goal_images:make_calvin_env",
             max_episode_steps=max_episode_steps(_task),
             kwargs={"task": _task},
         )

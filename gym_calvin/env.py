@@ -4,10 +4,11 @@ Observation (a dict, the keys LeRobot maps to `observation.*`):
 - "pixels": {"static": 200x200x3 uint8, "gripper": 84x84x3 uint8} (see `obs_type`),
 - "agent_pos": CALVIN's robot_obs (15) float32,
 - "environment_state": CALVIN's scene_obs (24) float32 with the blocks always as red, blue, pink
-  (`gym_calvin.scene.to_rgb_order`); `scene_obs()` gives the scene's own CALVIN order.
+  (`gym_calvin.sim.scene.to_rgb_order`); `scene_obs()` gives the scene's own CALVIN order.
 
-- "pixels"/"goal": 200x200x3 uint8 with `goal_type="image"`: the static camera's view of a state in
-  which the current (sub)task is done (`gym_calvin.goal_image`); `task_description` is then "".
+Goal images ("pixels"/"goal") are added by the `gym_calvin.goal_images.GoalImages` wrapper, which
+`gym.make(..., goal_type="image")` and the LeRobot env config apply; this module knows only
+language goals.
 
 Action (7): relative (default) `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by
 0.02 m / 0.05 rad and added to an internal target pose that starts at the measured tool pose;
@@ -18,30 +19,28 @@ to it; the gripper opens for a positive value and closes otherwise.
 from __future__ import annotations
 
 import importlib.util
-import logging
 
 import gymnasium as gym
 import numpy as np
 import pybullet
 from gymnasium import spaces
 
-from gym_calvin import sequences
-from gym_calvin.assets import SCENES
-from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.robot import PandaRobot
-from gym_calvin.scene import CONTROL_HZ, SCENE_OBS_DIM, SUBSTEPS, PhysicsClient, TabletopScene, to_rgb_order
-from gym_calvin.state import SceneState
-from gym_calvin.tasks import TASK_NAMES, is_task_done
+from gym_calvin.protocol import chains as sequences
+from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
+from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.protocol.tasks import TASK_NAMES, is_task_done
+from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
+from gym_calvin.sim.robot import PandaRobot
+from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene
+from gym_calvin.sim.scene_obs import SCENE_OBS_DIM, to_rgb_order
+from gym_calvin.sim.state import SceneState
 
-LONG_HORIZON = "long_horizon"
-SUBTASK_MAX_STEPS = 360  # calvin_agent/evaluation/evaluate_policy.py EP_LEN
-CHAIN_LENGTH = sequences.CHAIN_LENGTH
 ROBOT_OBS_DIM = 15
 ACTION_DIM = 7
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
 ACTION_MODES = ("relative", "absolute")
 RENDERERS = ("tiny", "egl")
-GOAL_TYPES = ("language", "train_language", "image")
+LANGUAGE_GOAL_TYPES = ("language", "train_language")
 
 # calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
 STATIC_CAMERA = {
@@ -59,18 +58,7 @@ GRIPPER_CAMERA = {"size": 84, "fov": 75.0, "near": 0.01, "far": 2.0}
 ABSOLUTE_LOW = np.array([-0.6, -0.7, 0.25, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
 ABSOLUTE_HIGH = np.array([0.6, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.float32)
 # Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
-GRASPED_BLOCK_OPENING = sequences.BLOCK_HEIGHT
-
-
-logger = logging.getLogger(__name__)
-
-
-def chain_index(seed: int) -> int:
-    """The evaluation chain a long-horizon episode seeded with `seed` runs: `seed % 1000`.
-
-    lerobot-eval seeds episode i with `--seed` (default 1000) + i, so its first N episodes run
-    CALVIN's first N chains."""
-    return int(seed) % sequences.NUM_EVAL_CHAINS
+GRASPED_BLOCK_OPENING = BLOCK_HEIGHT
 
 
 def _check_choice(name: str, value: str, choices) -> None:
@@ -88,11 +76,9 @@ class CalvinEnv(gym.Env):
     reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
     `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
     and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
-    goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence),
+    goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence) or
     "train_language" (our first training paraphrase of the task instead: a policy that does better
-    with it fails on language generalisation rather than control) or "image" (a goal image in
-    `obs["pixels"]["goal"]`, a new one when a chain's subtask switches; `info["goal_reached"]` is
-    False where the play agent did not reach the goal and the image shows where it got to).
+    with it fails on language generalisation rather than control).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -112,7 +98,7 @@ class CalvinEnv(gym.Env):
         _check_choice("obs_type", obs_type, OBS_TYPES)
         _check_choice("action_mode", action_mode, ACTION_MODES)
         _check_choice("renderer", renderer, RENDERERS)
-        _check_choice("goal_type", goal_type, GOAL_TYPES)
+        _check_choice("goal_type", goal_type, LANGUAGE_GOAL_TYPES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, self.metadata["render_modes"])
         self.scene = scene
@@ -123,6 +109,7 @@ class CalvinEnv(gym.Env):
         self.goal_type = goal_type
 
         self._p = PhysicsClient()
+        self.renderer = renderer
         self._renderer = self._start_renderer(renderer)
         self._robot = PandaRobot(self._p)
         self._scene = TabletopScene(self._p, scene, self._robot.uid)
@@ -146,11 +133,10 @@ class CalvinEnv(gym.Env):
         }
         cameras = {"pixels_agent_pos": ("static", "gripper"), "pixels_static": ("static",), "state": ()}[obs_type]
         self._cameras = cameras
-        images = (*cameras, "goal") if goal_type == "image" else cameras
-        if images:
-            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"], "goal": STATIC_CAMERA["size"]}
+        if cameras:
+            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"]}
             observation["pixels"] = spaces.Dict(
-                {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in images}
+                {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in cameras}
             )
         self.observation_space = spaces.Dict(observation)
 
@@ -159,13 +145,6 @@ class CalvinEnv(gym.Env):
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start: SceneState | None = None
-        self._goal_renderer = None
-        if goal_type == "image":
-            from gym_calvin.goal_image import GoalRenderer  # it builds on this module
-
-            self._goal_renderer = GoalRenderer(scene, renderer)
-        self._goals: list[np.ndarray] = []
-        self._goals_reached: list[bool] = []
 
     # --- rendering ----------------------------------------------------------------------------
 
@@ -228,21 +207,20 @@ class CalvinEnv(gym.Env):
 
     @property
     def current_subtask(self) -> str:
-        return self._subtasks[self._subtask_index()]
+        return self._subtasks[self.subtask_index()]
 
     @property
     def task_description(self) -> str:
         """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy),
-        our first training paraphrase of it with goal_type "train_language", "" with image goals."""
+        our first training paraphrase of it with goal_type "train_language"."""
         if not self._subtasks:
             raise RuntimeError("Call reset() before reading task_description")
-        if self.goal_type == "image":
-            return ""
         if self.goal_type == "train_language":
             return TRAIN_SENTENCES[self.current_subtask][0]
         return EVAL_SENTENCES[self.current_subtask]
 
-    def _subtask_index(self) -> int:
+    def subtask_index(self) -> int:
+        """The index of the current subtask in `subtasks` (the last one once all are done)."""
         return min(self._completed, len(self._subtasks) - 1)
 
     def _observation(self) -> dict:
@@ -255,8 +233,6 @@ class CalvinEnv(gym.Env):
             pixels["static"] = self.render_static()
             if "gripper" in self._cameras:
                 pixels["gripper"] = self.render_gripper()
-        if self._goals:
-            pixels["goal"] = self._goals[self._subtask_index()].copy()
         if pixels:
             obs["pixels"] = pixels
         return obs
@@ -269,8 +245,6 @@ class CalvinEnv(gym.Env):
             "chain_index": self._chain_index,
             "tasks": self._subtasks,
         }
-        if self._goals:
-            info["goal_reached"] = self._goals_reached[self._subtask_index()]
         return info
 
     # --- episode ------------------------------------------------------------------------------
@@ -305,18 +279,7 @@ class CalvinEnv(gym.Env):
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start = self._scene.scene_state()
-        if self._goal_renderer is not None:
-            self._render_goals(seed)
         return self._observation(), self._info()
-
-    def _render_goals(self, seed: int | None) -> None:
-        agent_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
-        self._goals, self._goals_reached = self._goal_renderer.render(
-            self._subtasks, self.scene_obs(), self.robot_obs(), agent_rng
-        )
-        for task, reached in zip(self._subtasks, self._goals_reached, strict=True):
-            if not reached:
-                logger.warning("goal image for %s (seed %s) shows a state where the task is not done", task, seed)
 
     def _reset_robot(self, robot_obs, symbolic: dict | None):
         if robot_obs is not None:
@@ -362,9 +325,6 @@ class CalvinEnv(gym.Env):
         return self._observation(), reward, terminated, False, self._info()
 
     def close(self):
-        if self._goal_renderer is not None:
-            self._goal_renderer.close()
-            self._goal_renderer = None
         if self._p is not None:
             self._p.close()
             self._p = None

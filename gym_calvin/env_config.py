@@ -18,27 +18,23 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from gym_calvin.assets import SCENES
 from gym_calvin.env import (
     ACTION_DIM,
     ACTION_MODES,
-    CHAIN_LENGTH,
-    GOAL_TYPES,
     GRIPPER_CAMERA,
-    LONG_HORIZON,
     OBS_TYPES,
     RENDERERS,
     ROBOT_OBS_DIM,
     STATIC_CAMERA,
-    SUBTASK_MAX_STEPS,
-    CalvinEnv,
 )
-from gym_calvin.scene import SCENE_OBS_DIM
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.goal_images import GOAL_TYPES, make_calvin_env
+from gym_calvin.protocol.chains import LONG_HORIZON, max_episode_steps
+from gym_calvin.protocol.results import CHAIN_SUITE, TASK_SUITE
+from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.sim.assets import SCENES
+from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
 
 ALL_TASKS = "all_tasks"
-CHAIN_SUITE = "calvin"
-TASK_SUITE = "calvin_tasks"
 
 
 def parse_tasks(task: str) -> tuple[str, ...]:
@@ -60,11 +56,6 @@ def parse_tasks(task: str) -> tuple[str, ...]:
 def _make_env(gym_id: str, kwargs: dict) -> gym.Env:
     """`gym.make`, from this module so that async workers import gym_calvin (and its gym ids)."""
     return gym.make(gym_id, **kwargs)
-
-
-def max_episode_steps(task: str) -> int:
-    """A chain gets 360 steps for each of its 5 subtasks, a single task 360."""
-    return CHAIN_LENGTH * SUBTASK_MAX_STEPS if task == LONG_HORIZON else SUBTASK_MAX_STEPS
 
 
 @EnvConfig.register_subclass("calvin")
@@ -170,7 +161,7 @@ class CalvinEnvConfig(EnvConfig):
     def _spaces(self, task: str) -> tuple:
         """(observation_space, action_space, metadata) of a sub-env; the same for every task."""
         kwargs = {key: value for key, value in self.gym_kwargs.items() if key != "max_episode_steps"}
-        env = CalvinEnv(task=task, **kwargs)
+        env = make_calvin_env(task=task, **kwargs)
         try:
             return env.observation_space, env.action_space, env.metadata
         finally:

@@ -652,8 +652,8 @@ def measure_data_loading(sizes: Sizes, batch_size: int, num_workers: int, n_batc
     """MDT batches (one frame of both cameras + state, 10-action chunks) from a generated play dataset."""
     from lerobot.datasets import LeRobotDataset
 
-    from gym_calvin.dataset import FPS
-    from gym_calvin.synthetic import write_synthetic_play_dataset
+    from gym_calvin.data.dataset import FPS
+    from gym_calvin.data.synthetic import write_synthetic_play_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "play"

@@ -19,8 +19,9 @@ import time
 import numpy as np
 
 from gym_calvin.env import CalvinEnv
-from gym_calvin.scene import SUBSTEPS, to_rgb_order
-from gym_calvin.tasks import is_task_done
+from gym_calvin.protocol.tasks import is_task_done
+from gym_calvin.sim.scene import SUBSTEPS
+from gym_calvin.sim.scene_obs import to_rgb_order
 
 CHAIN_INDEX = 0  # a fixed chain, so that runs are comparable
 ACTION_SCALE = 0.3  # random relative actions, small enough to keep the arm over the desk

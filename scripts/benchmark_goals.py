@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-from gym_calvin.synthetic import write_synthetic_play_dataset
+from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt import MDTConfig, MDTPolicy, make_mdt_pre_post_processors
 from lerobot_mdt.modeling_mdt import GOAL_IMAGE, goal_key
 

@@ -15,7 +15,7 @@ import argparse
 import torch
 from transformers import AutoTokenizer
 
-from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from lerobot_mdt.encoders import SentenceTower, resolve_sentence_encoder
 
 

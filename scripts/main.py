@@ -5,7 +5,7 @@
         --steps 20000 --batch-size 128 --chains 1000      # paper scale on a GPU machine
 
 Steps (each skipped when its output exists, so an interrupted run continues):
-1. generate a play dataset with the scripted agent (`scripts/generate_play_data.py`);
+1. generate a play dataset with the scripted agent (`gym_calvin.play.generate`);
 2. train with `lerobot-train --policy.type=mdt --env.type=calvin`, for state-only data through
    `lerobot_mdt.train_in_memory` (the same trainer with the frames held in memory; `--loader`);
 3. evaluate the first N of CALVIN's 1000 chains and every one of the 34 tasks with `lerobot-eval`;
@@ -24,12 +24,19 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from eval_checkpoints import BIN, curve_point, evaluate, learning_curve, plot_curve, run  # noqa: E402
-from generate_play_data import generate  # noqa: E402
-
-from gym_calvin.results import (  # noqa: E402
+from gym_calvin.evaluation import (
+    BIN,
+    EvalSettings,
+    curve_point,
+    evaluate,
+    format_curve,
+    learning_curve,
+    plot_curve,
+    run,
+)
+from gym_calvin.play.generate import generate
+from gym_calvin.protocol.chains import LONG_HORIZON
+from gym_calvin.protocol.results import (
     DEFAULT_SEED,
     calvin_table,
     format_table,
@@ -142,6 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+    settings = EvalSettings(args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite)
 
     with stage(timings, out, "play data"):
         if not dataset.exists():
@@ -163,9 +171,9 @@ def main(argv: list[str] | None = None) -> None:
             run(command, out / f"{train_dir.name}.log", threads=threads)
 
     with stage(timings, out, f"evaluation: {args.chains} chains"):
-        chains_info = evaluate(args, checkpoint, "long_horizon", args.chains, out / "eval_chains")
+        chains_info = evaluate(settings, checkpoint, LONG_HORIZON, args.chains, out / "eval_chains")
     with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}"):
-        tasks_info = evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks")
+        tasks_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, out / "eval_tasks")
     chains = calvin_table(chains_info, seed=args.eval_seed)
     tasks = task_suite_table(tasks_info)
     sections = [
@@ -174,7 +182,9 @@ def main(argv: list[str] | None = None) -> None:
     ]
     if args.cameras:  # goal images need a camera policy
         with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}, image goals"):
-            image_info = evaluate(args, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", "image")
+            image_info = evaluate(
+                settings, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", "image"
+            )
         sections.append("## Single tasks, image goals\n\n" + format_task_table(task_suite_table(image_info)))
 
     curve_plot = None
@@ -182,20 +192,12 @@ def main(argv: list[str] | None = None) -> None:
         with stage(timings, out, "learning curve"):
             steps = [save_freq * k for k in range(1, args.curve_checkpoints + 1) if save_freq * k < args.steps]
             minutes = timings["training"] / 60
-            curve = learning_curve(args, train_dir, args.curve_chains, args.curve_task_episodes, minutes, steps)
+            curve = learning_curve(settings, train_dir, args.curve_chains, args.curve_task_episodes, minutes, steps)
             curve.append(curve_point(args.steps, chains_info, tasks_info, minutes, args.eval_seed))
         (out / "learning_curve.json").write_text(json.dumps(curve, indent=1) + "\n")
         curve_plot = out / "learning_curve.png"
         plot_curve(curve, curve_plot)
-        sections.append(
-            "## Learning curve\n\n| step | training minutes | chains | average length | SR 1 | single tasks |\n"
-            "|---|---|---|---|---|---|\n"
-            + "\n".join(
-                f"| {r['step']} | {r['minutes']:.1f} | {r['chains']} | {r['avg_len']:.2f} | {100 * r['sr1']:.0f}% | "
-                f"{100 * r['task_mean']:.1f}% ({r['task_episodes']} per task) |"
-                for r in curve
-            )
-        )
+        sections.append("## Learning curve\n\n" + format_curve(curve))
 
     report = "\n\n".join(
         [

@@ -9,10 +9,7 @@ SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def load_script(name: str) -> ModuleType:
-    """scripts/<name>.py, registered as module `name` with scripts/ importable, as when run from there
-    (main.py imports generate_play_data and eval_checkpoints beside it)."""
-    if str(SCRIPTS) not in sys.path:
-        sys.path.insert(0, str(SCRIPTS))
+    """scripts/<name>.py, registered as module `name` (loaded once)."""
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")

@@ -1,4 +1,4 @@
-"""scripts/eval_checkpoints.py (checkpoint discovery, curve rows and plot) and
+"""gym_calvin.evaluation (checkpoint discovery, curve rows, table and plot) and
 scripts/language_separability.py (evaluation sentences against our paraphrases, offline MiniLM)."""
 
 import json
@@ -6,11 +6,12 @@ import json
 import pytest
 from script_loader import load_script
 
-from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin import evaluation
+from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 
 
 def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
-    curve_script = load_script("eval_checkpoints")
+    curve_script = evaluation
     for name in ("10000", "2000", "last", "4000"):
         (tmp_path / "checkpoints" / name / "pretrained_model").mkdir(parents=True)
     (tmp_path / "checkpoints" / "6000").mkdir()  # no pretrained_model: not a checkpoint
@@ -25,7 +26,7 @@ def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
 
 
 def test_curve_point_reads_chains_and_tasks_and_plots_against_minutes(tmp_path):
-    curve_script = load_script("eval_checkpoints")
+    curve_script = evaluation
     # Chains 500 and 501 (evaluation seed 1500): 2 and 0 subtasks completed.
     chains_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [2.0, 0.0]}}]}
     tasks_info = {
@@ -39,6 +40,7 @@ def test_curve_point_reads_chains_and_tasks_and_plots_against_minutes(tmp_path):
     assert row["avg_len"] == pytest.approx(1.0) and row["sr1"] == pytest.approx(0.5)
     assert row["task_episodes"] == 3 and row["task_mean"] == pytest.approx(1 / 3)
     assert "single tasks 33.3% (3 per task)" in curve_script.format_point(row)
+    assert "| 3000 | 7.5 | 2 | 1.00 | 50% | 33.3% (3 per task) |" in curve_script.format_curve([row])
     curve_script.plot_curve([row, {**row, "step": 6000, "minutes": 15.0}], tmp_path / "curve.png")
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -46,7 +48,7 @@ def test_curve_point_reads_chains_and_tasks_and_plots_against_minutes(tmp_path):
 def test_checkpoints_of_an_empty_run_is_a_clear_error(tmp_path):
     (tmp_path / "checkpoints").mkdir()
     with pytest.raises(SystemExit, match="no checkpoints"):
-        load_script("eval_checkpoints").checkpoints(tmp_path)
+        evaluation.checkpoints(tmp_path)
 
 
 def test_language_separability_compares_each_evaluation_sentence_with_the_paraphrases():

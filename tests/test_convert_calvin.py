@@ -7,7 +7,8 @@ import pytest
 from lerobot.datasets import LeRobotDataset
 from script_loader import load_script
 
-from gym_calvin.dataset import (
+from gym_calvin.data import convert as convert_calvin
+from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
     ACTION,
     ENVIRONMENT_STATE,
@@ -18,8 +19,8 @@ from gym_calvin.dataset import (
     STATIC_IMAGE,
     read_language_annotations,
 )
-from gym_calvin.sequences import block_order
-from gym_calvin.state import BLOCK_COLORS
+from gym_calvin.sim.assets import block_order
+from gym_calvin.sim.state import BLOCK_COLORS
 
 REPO_ID = "test/calvin"
 COLOR_CODE = {"red": 100.0, "blue": 200.0, "pink": 300.0}  # marks which block a pose belongs to
@@ -38,7 +39,7 @@ WINDOWS = [
 IMAGE_TOLERANCE = 3 / 255  # mean absolute error allowed after H.264 at CRF 18
 
 
-convert_calvin = load_script("convert_calvin")
+convert_calvin_cli = load_script("convert_calvin")
 
 
 def calvin_image(frame_id: int, height: int, width: int) -> np.ndarray:
@@ -183,7 +184,7 @@ def test_side_file_keeps_every_window_in_dataset_indices(converted):
 def test_split_without_scene_info_is_env_d_and_cli_limits_episodes(tmp_path):
     split = write_calvin_split(tmp_path / "validation", scene_info=None, scene="D")
     root = tmp_path / "out"
-    convert_calvin.main(
+    convert_calvin_cli.main(
         ["--input", str(split), "--output-root", str(root), "--repo-id", REPO_ID, "--max-episodes", "1"]
     )
     dataset = LeRobotDataset(REPO_ID, root=root)
@@ -271,7 +272,7 @@ def test_cli_reports_bad_input_as_an_error(tmp_path):
     split = write_calvin_split(tmp_path / "training")
     _remove_annotations(split)
     with pytest.raises(SystemExit, match="auto_lang_ann.npy"):
-        convert_calvin.main(["--input", str(split), "--output-root", str(tmp_path / "out"), "--repo-id", REPO_ID])
+        convert_calvin_cli.main(["--input", str(split), "--output-root", str(tmp_path / "out"), "--repo-id", REPO_ID])
     assert not (tmp_path / "out").exists()
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
 
-from gym_calvin.dataset import (
+from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
     ACTION,
     ENVIRONMENT_STATE,

@@ -5,15 +5,16 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from gym_calvin import assets
 from gym_calvin import env as env_module
-from gym_calvin.env import LONG_HORIZON, SUBTASK_MAX_STEPS, CalvinEnv
+from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
-from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.scene import from_rgb_order, to_rgb_order
-from gym_calvin.sequences import block_order, get_sequences
-from gym_calvin.state import BLOCK_COLORS, BUTTON, DESK, ROBOT, SHELF, SWITCH
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
+from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.sim import assets
+from gym_calvin.sim.assets import block_order
+from gym_calvin.sim.scene_obs import from_rgb_order, to_rgb_order
+from gym_calvin.sim.state import BLOCK_COLORS, BUTTON, DESK, ROBOT, SHELF, SWITCH
 
 OPEN = 1.0  # gripper command that keeps the gripper open
 STILL = np.array([0, 0, 0, 0, 0, 0, OPEN], dtype=np.float32)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -9,12 +10,13 @@ from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 from lerobot.scripts.lerobot_eval import rollout
 
 from gym_calvin import env as env_module
-from gym_calvin.env import LONG_HORIZON, CalvinEnv, chain_index
+from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig, parse_tasks
-from gym_calvin.language import EVAL_SENTENCES
-from gym_calvin.results import calvin_table
-from gym_calvin.sequences import get_sequences
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.goal_images import GoalImages
+from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences
+from gym_calvin.protocol.language import EVAL_SENTENCES
+from gym_calvin.protocol.results import calvin_table
+from gym_calvin.protocol.tasks import TASK_NAMES
 
 STILL = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32)
 
@@ -135,7 +137,7 @@ def test_image_goal_shows_the_task_done_and_replaces_the_instruction():
 def test_chain_goal_image_switches_with_the_subtask(monkeypatch):
     """Subtask switches show the next goal; the goals themselves come from a stub renderer here."""
     monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
-    env = CalvinEnv(task=LONG_HORIZON, obs_type="state", goal_type="image")
+    env = GoalImages(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
     try:
         rendered = []
 
@@ -143,7 +145,7 @@ def test_chain_goal_image_switches_with_the_subtask(monkeypatch):
             rendered.append((tuple(tasks), scene_obs.shape, robot_obs.shape))
             return [np.full((200, 200, 3), k, dtype=np.uint8) for k in range(5)], [True, True, False, True, True]
 
-        monkeypatch.setattr(env._goal_renderer, "render", render)
+        monkeypatch.setattr(env._renderer, "render", render)
         obs, info = env.reset(seed=1000)
         assert rendered == [(get_sequences()[0][1], (24,), (15,))]
         assert obs["pixels"]["goal"][0, 0, 0] == 0 and info["goal_reached"]
@@ -163,3 +165,15 @@ def test_bad_goal_type_is_named():
         CalvinEnvConfig(goal_type="video")
     with pytest.raises(ValueError, match="goal_type 'video'"):
         CalvinEnv(task="open_drawer", goal_type="video")
+    with pytest.raises(ValueError, match="goal_type 'video'"):
+        gym.make("gym_calvin/open_drawer", goal_type="video")
+
+
+def test_gym_make_with_image_goals_wraps_the_env():
+    env = gym.make("gym_calvin/open_drawer", obs_type="state", goal_type="image")
+    try:
+        assert isinstance(env.unwrapped, CalvinEnv) and env.unwrapped.goal_type == "language"
+        assert set(env.observation_space["pixels"].spaces) == {"goal"}
+        assert env.get_wrapper_attr("task_description") == ""
+    finally:
+        env.close()

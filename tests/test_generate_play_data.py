@@ -8,7 +8,7 @@ import pytest
 from lerobot.datasets import LeRobotDataset
 from script_loader import load_script
 
-from gym_calvin.dataset import (
+from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
     ACTION,
     ENVIRONMENT_STATE,
@@ -19,14 +19,20 @@ from gym_calvin.dataset import (
     play_features,
     read_language_annotations,
 )
-from gym_calvin.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.play_agent import WINDOW_LENGTH, PlayEpisode
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.play import generate as play_generate
+from gym_calvin.play.agent import WINDOW_LENGTH, PlayEpisode
+from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.protocol.tasks import TASK_NAMES
 
 
 @pytest.fixture(scope="module")
 def script():
     return load_script("generate_play_data")
+
+
+@pytest.fixture
+def generator():
+    return play_generate
 
 
 def check_language(root: Path, dataset: LeRobotDataset) -> int:
@@ -50,7 +56,7 @@ def check_language(root: Path, dataset: LeRobotDataset) -> int:
     return len(windows)
 
 
-def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
+def test_state_only_run_writes_a_valid_dataset(generator, script, tmp_path, capsys):
     root = tmp_path / "play"
     script.main(
         [
@@ -85,15 +91,15 @@ def test_state_only_run_writes_a_valid_dataset(script, tmp_path, capsys):
     windows = check_language(root, dataset)
     assert windows >= 2
     assert f"500 frames, {windows} completed tasks, {windows} language windows" in capsys.readouterr().out
-    assert "every completed task is labelled" in script.density_report(500, windows, windows, 1.0)
-    assert "every completed" not in script.density_report(1000, 3, 12, 0.003)
+    assert "every completed task is labelled" in generator.density_report(500, windows, windows, 1.0)
+    assert "every completed" not in generator.density_report(1000, 3, 12, 0.003)
     # The same seed gives the same data; an existing dataset needs --overwrite.
     with pytest.raises(SystemExit):
         script.main(["--output-root", str(root), "--repo-id", "test/play", "--num-episodes", "1", "--state-only"])
 
 
-def test_camera_run_records_both_images_and_default_density(script, tmp_path):
-    root = script.generate(
+def test_camera_run_records_both_images_and_default_density(generator, tmp_path):
+    root = generator.generate(
         tmp_path / "play_cams",
         "test/play_cams",
         scene="A",
@@ -112,34 +118,34 @@ def test_camera_run_records_both_images_and_default_density(script, tmp_path):
     check_language(root, dataset)
 
 
-def test_windows_are_chosen_to_keep_up_the_asked_density(script):
+def test_windows_are_chosen_to_keep_up_the_asked_density(generator):
     windows = [LanguageWindow(end - 63, end, "open_drawer", "pull the drawer open") for end in (70, 150, 260, 400)]
     rng = np.random.default_rng(0)
-    assert script.choose_windows(windows, 9, rng) == windows  # fewer completions than asked: all
-    assert script.choose_windows(windows, 0, rng) == script.choose_windows(windows, -2, rng) == []
-    chosen = script.choose_windows(windows, 2, rng)
+    assert generator.choose_windows(windows, 9, rng) == windows  # fewer completions than asked: all
+    assert generator.choose_windows(windows, 0, rng) == generator.choose_windows(windows, -2, rng) == []
+    chosen = generator.choose_windows(windows, 2, rng)
     assert len(chosen) == 2 and set(chosen) <= set(windows)
     assert [w.end for w in chosen] == sorted(w.end for w in chosen)
     # Over many draws every completion is equally likely to be labelled.
-    counts = Counter(w.end for _ in range(2000) for w in script.choose_windows(windows, 1, rng))
+    counts = Counter(w.end for _ in range(2000) for w in generator.choose_windows(windows, 1, rng))
     assert set(counts) == {70, 150, 260, 400} and min(counts.values()) > 400
 
 
-def test_a_burst_of_completions_makes_up_for_a_later_lull(script):
+def test_a_burst_of_completions_makes_up_for_a_later_lull(generator):
     # 20 episodes of 1000 frames at 0.01 windows per frame: 15 completions each in the first 10,
     # 6 in the last 10; 210 completions for 200 asked windows.
     f, length, completions = 0.01, 1000, [15] * 10 + [6] * 10
     windows = greedy = 0
     for i, done in enumerate(completions, start=1):
         to_come = (len(completions) - i) * length
-        windows += min(max(script.windows_wanted(f, i * length, to_come, windows), 0), done)
+        windows += min(max(generator.windows_wanted(f, i * length, to_come, windows), 0), done)
         greedy += min(max(round(f * i * length) - greedy, 0), done)
         if i == 10:  # the burst is labelled up to LEAD_FRAMES' worth of windows ahead
-            assert windows == round(f * (10 * length + script.LEAD_FRAMES)) == 150
+            assert windows == round(f * (10 * length + generator.LEAD_FRAMES)) == 150
     assert windows == 200  # the asked density exactly, where the greedy count ends 40 short
     assert greedy == 160
     # With nothing still to come there is no lead: the running count alone.
-    assert script.windows_wanted(f, 5000, 0, 45) == 5
+    assert generator.windows_wanted(f, 5000, 0, 45) == 5
 
 
 def fake_play_episodes(completions: list[int], length: int):
@@ -158,13 +164,13 @@ def fake_play_episodes(completions: list[int], length: int):
 
 
 @pytest.mark.parametrize("size", ["--num-frames", "--num-episodes"])
-def test_generator_labels_the_asked_density_when_completions_come_in_bursts(script, tmp_path, monkeypatch, size):
+def test_generator_labels_the_asked_density_when_completions_come_in_bursts(generator, tmp_path, monkeypatch, size):
     # 12 episodes of 200 frames: 5 completions in each of the first 6, 1 in each of the last 6; at
     # 0.01 per frame the 2,400 frames ask for 24 windows (the greedy count labels 6 x 2 + 6 x 1 = 18).
     # All 2,400 frames are within LEAD_FRAMES: the burst is labelled until the asked 24 are reached.
-    monkeypatch.setattr(script, "play_episode_job", fake_play_episodes([5] * 6 + [1] * 6, 200))
+    monkeypatch.setattr(generator, "play_episode_job", fake_play_episodes([5] * 6 + [1] * 6, 200))
     root = tmp_path / "play"
-    script.generate(
+    generator.generate(
         root,
         "test/play",
         num_frames=2400 if size == "--num-frames" else None,
@@ -180,22 +186,22 @@ def test_generator_labels_the_asked_density_when_completions_come_in_bursts(scri
     assert per_episode == [5, 5, 5, 5, 4] + [0] * 7
 
 
-def test_task_weights_favour_the_tasks_completed_least(script):
-    assert set(script.task_weights(Counter()).values()) == {1.0}  # nothing done yet: uniform
+def test_task_weights_favour_the_tasks_completed_least(generator):
+    assert set(generator.task_weights(Counter()).values()) == {1.0}  # nothing done yet: uniform
     counts = Counter({task: 10 for task in TASK_NAMES})
     counts.update({"open_drawer": 30, "lift_red_block_drawer": -9})
-    weights = script.task_weights(counts)
+    weights = generator.task_weights(counts)
     assert set(weights) == set(TASK_NAMES)
     assert weights["lift_red_block_drawer"] > weights["rotate_red_block_left"] > weights["open_drawer"]
-    rare = script.task_weights(Counter({"open_drawer": 10_000}))
-    assert rare["open_drawer"] == 1 / script.MAX_TASK_WEIGHT and rare["close_drawer"] == script.MAX_TASK_WEIGHT
+    rare = generator.task_weights(Counter({"open_drawer": 10_000}))
+    assert rare["open_drawer"] == 1 / generator.MAX_TASK_WEIGHT and rare["close_drawer"] == generator.MAX_TASK_WEIGHT
 
 
-def test_bad_arguments_raise_clear_errors(script, tmp_path):
+def test_bad_arguments_raise_clear_errors(generator, tmp_path):
     with pytest.raises(ValueError, match="exactly one"):
-        script.generate(tmp_path / "x", "test/x", num_frames=10, num_episodes=1)
+        generator.generate(tmp_path / "x", "test/x", num_frames=10, num_episodes=1)
     with pytest.raises(ValueError, match="scene"):
-        script.generate(tmp_path / "x", "test/x", scene="E", num_frames=10)
+        generator.generate(tmp_path / "x", "test/x", scene="E", num_frames=10)
     with pytest.raises(ValueError, match="labelled_fraction"):
-        script.generate(tmp_path / "x", "test/x", num_frames=10, labelled_fraction=2.0)
+        generator.generate(tmp_path / "x", "test/x", num_frames=10, labelled_fraction=2.0)
     assert not (tmp_path / "x").exists()

@@ -12,7 +12,7 @@ import torch.multiprocessing as mp
 import torch.nn.functional as F
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-from gym_calvin.synthetic import write_synthetic_play_dataset
+from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt.contrastive import symmetric_info_nce
 from lerobot_mdt.goals import PlayGoals, goal_offsets
 

@@ -1,6 +1,6 @@
 """MDT trained through the unchanged lerobot-train follows goal states and language goals.
 
-The synthetic play data (gym_calvin.synthetic) pushes a point in one of four directions per
+The synthetic play data (gym_calvin.data.synthetic) pushes a point in one of four directions per
 episode; only the goal says which. A policy that ignores its goal is right 25% of the time.
 """
 
@@ -15,7 +15,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.processor import PolicyProcessorPipeline
 
-from gym_calvin.synthetic import DIRECTIONS, write_synthetic_play_dataset
+from gym_calvin.data.synthetic import DIRECTIONS, write_synthetic_play_dataset
 from lerobot_mdt import MDTPolicy
 
 CHANCE = 1 / len(DIRECTIONS)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from gym_calvin.synthetic import write_synthetic_play_dataset
+from gym_calvin.data.synthetic import write_synthetic_play_dataset
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 TINY_POLICY = [

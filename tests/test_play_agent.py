@@ -4,10 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gym_calvin import assets
-from gym_calvin.dataset import ACTION
+from gym_calvin.data.dataset import ACTION
 from gym_calvin.env import CalvinEnv
-from gym_calvin.play_agent import (
+from gym_calvin.play.agent import (
     FRONT_RISE_CLEARANCE,
     MAX_TARGET_LEAD,
     MAX_TARGET_TURN_LEAD,
@@ -25,14 +24,11 @@ from gym_calvin.play_agent import (
     success_rates,
     tool_rotation,
 )
-from gym_calvin.scene import BLOCK_DIM, BLOCKS_START
-from gym_calvin.sequences import (
-    BLOCK_HEIGHT,
-    block_order,
-    initial_scene_obs,
-    initial_states,
-)
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.chains import initial_scene_obs, initial_states
+from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.sim import assets
+from gym_calvin.sim.assets import BLOCK_HEIGHT, block_order
+from gym_calvin.sim.scene_obs import BLOCK_DIM, BLOCKS_START
 
 
 def test_rel_action_is_calvins_clipped_and_wrapped_difference():

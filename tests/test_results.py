@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from gym_calvin.results import (
+from gym_calvin.protocol.results import (
     calvin_table,
     chain_records,
     format_table,
@@ -16,7 +16,7 @@ from gym_calvin.results import (
     success_rates,
     task_suite_table,
 )
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.tasks import TASK_NAMES
 
 
 def eval_info(*groups: tuple[str, int, list[float]]) -> dict:

@@ -9,14 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gym_calvin.sequences import (
+from gym_calvin.protocol.chains import (
     BLOCK_YAW_RANGE,
-    DRAWER_OPEN_JOINT,
-    SCENES,
-    SLIDER_LEFT_JOINT,
-    SWITCH_ON_JOINT,
     TASK_CATEGORIES,
-    block_order,
     block_slots,
     get_sequences,
     grasped_block,
@@ -27,8 +22,9 @@ from gym_calvin.sequences import (
     sample_task_initial_state,
     symbolic_state,
 )
-from gym_calvin.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
+from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
 
 # sha256 of CALVIN's 1000 chains (shared/calvin/eval_sequences.json, made by CALVIN's own generator)
 # serialised as json.dumps([{"initial_state": s, "tasks": [...]}, ...], sort_keys=True, separators=(",", ":")).
@@ -145,9 +141,9 @@ def test_initial_scene_obs_puts_blocks_in_their_slots_in_scene_order(scene):
     table_orders = set()
     for state in initial_states():
         obs = initial_scene_obs(state, scene, rng)
-        assert obs[0] == (SLIDER_LEFT_JOINT[scene] if state["slider"] == "left" else 0.0)
-        assert obs[1] == (DRAWER_OPEN_JOINT if state["drawer"] == "open" else 0.0)
-        assert obs[2] == 0.0 and obs[3] == (SWITCH_ON_JOINT if state["lightbulb"] else 0.0)
+        assert obs[0] == (get_layout(scene).slide_upper if state["slider"] == "left" else 0.0)
+        assert obs[1] == (DRAWER_UPPER if state["drawer"] == "open" else 0.0)
+        assert obs[2] == 0.0 and obs[3] == (SWITCH_UPPER if state["lightbulb"] else 0.0)
         assert (obs[4], obs[5]) == (state["lightbulb"], state["led"])
         table_positions = []
         for i, color in enumerate(block_order(scene)):
@@ -198,7 +194,7 @@ def test_initial_scene_obs_places_stacks_drawer_and_grasped_blocks():
         "pink_block": "slider_left",
     }
     obs = initial_scene_obs(in_drawer, "D", rng)
-    assert obs[1] == DRAWER_OPEN_JOINT and obs[8] < 0.40 and obs[7] < -0.181  # out in front of the desk
+    assert obs[1] == DRAWER_UPPER and obs[8] < 0.40 and obs[7] < -0.181  # out in front of the desk
     held = {**base, "grasped": 1, "pink_block": "grasped", "red_block": "table", "blue_block": "slider_right"}
     assert grasped_block(held) == "pink"
     assert initial_scene_obs(held, "A", rng)[8] > 0.5  # pink is first in A, up at the tool

@@ -12,7 +12,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from gym_calvin.synthetic import write_synthetic_play_dataset
+from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt.train_in_memory import InMemoryStateDataset
 
 CHUNK = [k / 30 for k in range(10)]  # the action chunk's delta timestamps at 30 fps

@@ -5,7 +5,7 @@ episode's sum reward is the number of subtasks its chain completed before the fi
 From those CALVIN reports SR(k), the fraction of chains with at least k completed subtasks, and
 the average length, their mean. Per-task rates need each episode's chain: lerobot-eval 0.6.1's
 eval_info.json keeps no seeds, but it seeds episode i of every task with `--seed` + i, and the
-env runs chain `seed % 1000` (`gym_calvin.env.chain_index`), so pass the eval's `--seed` (default
+env runs chain `seed % 1000` (`gym_calvin.protocol.chains.chain_index`), so pass the eval's `--seed` (default
 1000, as lerobot-eval's). A subtask is attempted when every earlier one in its chain succeeded,
 and succeeds when the chain got past it.
 
@@ -13,7 +13,7 @@ Single-task run (suite "calvin_tasks"): task_id is the index in `TASK_NAMES`; th
 task's success rate and their mean. Image-goal runs flag unreached goal images only in the env's
 info (`goal_reached`), which eval_info.json does not keep.
 
-    python -m gym_calvin.results outputs/eval/eval_info.json [--seed 1000] [--plot sr.png]
+    python -m gym_calvin.protocol.results outputs/eval/eval_info.json [--seed 1000] [--plot sr.png]
 """
 
 from __future__ import annotations
@@ -23,11 +23,12 @@ import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from gym_calvin.env import chain_index
-from gym_calvin.env_config import CHAIN_SUITE, TASK_SUITE
-from gym_calvin.tasks import TASK_NAMES
+from gym_calvin.protocol.chains import CHAIN_LENGTH, chain_index, get_sequences
+from gym_calvin.protocol.tasks import TASK_NAMES
 
-MAX_CHAIN_LENGTH = 5  # CALVIN chains have 5 subtasks
+# lerobot-eval groups eval_info.json's per_task entries by the env config's suite names.
+CHAIN_SUITE = "calvin"
+TASK_SUITE = "calvin_tasks"
 DEFAULT_SEED = 1000  # lerobot-eval's default --seed
 
 
@@ -49,10 +50,10 @@ def chain_records(eval_info: dict, seed: int = DEFAULT_SEED) -> list[tuple[int, 
     for entry in _entries(eval_info, CHAIN_SUITE):
         for episode, reward in enumerate(entry["metrics"]["sum_rewards"]):
             completed = round(reward)
-            if abs(reward - completed) > 1e-6 or not 0 <= completed <= MAX_CHAIN_LENGTH:
+            if abs(reward - completed) > 1e-6 or not 0 <= completed <= CHAIN_LENGTH:
                 raise ValueError(
                     f"episode {episode} of {entry['task_group']}/{entry['task_id']} has sum reward {reward}; "
-                    f"a chain episode's sum reward is its number of completed subtasks, 0..{MAX_CHAIN_LENGTH}"
+                    f"a chain episode's sum reward is its number of completed subtasks, 0..{CHAIN_LENGTH}"
                 )
             records.append((chain_index(seed + episode), completed))
     return records
@@ -62,17 +63,15 @@ def success_rates(lengths: Sequence[int]) -> list[float]:
     """SR(1..5): the fraction of chains that completed at least k subtasks."""
     if not lengths:
         raise ValueError("no chains to score")
-    return [sum(n >= k for n in lengths) / len(lengths) for k in range(1, MAX_CHAIN_LENGTH + 1)]
+    return [sum(n >= k for n in lengths) / len(lengths) for k in range(1, CHAIN_LENGTH + 1)]
 
 
 def per_task_success(records: Iterable[tuple[Sequence[str], int]]) -> dict[str, dict[str, float]]:
     """Per task: attempts, successes and rate over (chain task names, completed subtasks) records."""
     counts: dict[str, list[int]] = {}
     for tasks, completed in records:
-        if len(tasks) != MAX_CHAIN_LENGTH or not 0 <= completed <= MAX_CHAIN_LENGTH:
-            raise ValueError(
-                f"a record needs {MAX_CHAIN_LENGTH} task names and 0..5 completed, got {tasks}, {completed}"
-            )
+        if len(tasks) != CHAIN_LENGTH or not 0 <= completed <= CHAIN_LENGTH:
+            raise ValueError(f"a record needs {CHAIN_LENGTH} task names and 0..5 completed, got {tasks}, {completed}")
         for position, task in enumerate(tasks[: completed + 1]):
             attempts_successes = counts.setdefault(task, [0, 0])
             attempts_successes[0] += 1
@@ -89,8 +88,6 @@ def calvin_table(eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Seq
     `chains` gives the task names of each chain index (default: CALVIN's 1000 evaluation chains)."""
     records = chain_records(eval_info, seed)
     if chains is None:
-        from gym_calvin.sequences import get_sequences
-
         chains = [tasks for _, tasks in get_sequences()]
     missing = sorted({index for index, _ in records if index >= len(chains)})
     if missing:
@@ -127,10 +124,10 @@ def task_suite_table(eval_info: dict) -> dict:
 
 def format_table(table: dict) -> str:
     """The chain table as markdown: SR(1..5) and average length, then per-task rates."""
-    header = "| Chains | " + " | ".join(f"SR {k}" for k in range(1, MAX_CHAIN_LENGTH + 1)) + " | Avg. Len. |"
+    header = "| Chains | " + " | ".join(f"SR {k}" for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. |"
     lines = [
         header,
-        "|" + "---|" * (MAX_CHAIN_LENGTH + 2),
+        "|" + "---|" * (CHAIN_LENGTH + 2),
         f"| {table['n_chains']} | "
         + " | ".join(f"{100 * sr:.1f}%" for sr in table["success_rates"])
         + f" | {table['avg_len']:.2f} |",
@@ -163,7 +160,7 @@ def plot_table(table: dict, path: str | Path) -> None:
     fig, axes = plt.subplots(1, n_plots, figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))), squeeze=False)
     if chains:
         ax = axes[0, 0]
-        ks = list(range(1, MAX_CHAIN_LENGTH + 1))
+        ks = list(range(1, CHAIN_LENGTH + 1))
         bars = ax.bar(ks, [100 * sr for sr in table["success_rates"]], color="tab:blue")
         ax.bar_label(bars, fmt="%.1f")
         ax.set(

@@ -13,7 +13,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 
-from gym_calvin.state import BLOCK_COLORS, BUTTON, DRAWER, SHELF, SLIDE_DOOR, SWITCH
+from gym_calvin.sim.state import BLOCK_COLORS, BUTTON, DRAWER, SHELF, SLIDE_DOOR, SWITCH
 
 Vec3 = tuple[float, float, float]
 RGBA = tuple[float, float, float, float]
@@ -28,6 +28,7 @@ CABINET_TOP_Z = 0.645  # LED strip and lightbulb stand on it
 DRAWER_Z = (0.295, 0.405)
 DRAWER_FLOOR_TOP_Z = 0.342
 DRAWER_WIDTH = 0.45
+DRAWER_CENTER_Y = -0.10  # the drawer box's centre y at joint 0 (calvin_table_D drawer_link mesh bounds)
 DOOR_Z = (0.425, 0.685)
 DOOR_Y = (0.0, 0.02)  # our design: the sliding door runs in front of the cabinet
 BUTTON_TOP_Z = 0.487
@@ -53,6 +54,7 @@ BLOCK_SIZES = {
     "big": (0.08, 0.04, 0.04),
 }
 BLOCK_MASS = 1.0
+BLOCK_HEIGHT = 0.04  # every block is 4 cm tall
 
 # Colours: our own choice, matching the look described for each CALVIN scene.
 BLOCK_RGBA = {"red": (0.85, 0.1, 0.1, 1.0), "blue": (0.1, 0.25, 0.85, 1.0), "pink": (0.95, 0.45, 0.7, 1.0)}
@@ -78,6 +80,10 @@ class SceneLayout:
     shelf_x: tuple[float, float]  # x-span of the plank inside the cabinet
     drawer_x: float  # drawer centre
     block_sizes: dict[str, str]  # colour -> key of BLOCK_SIZES
+    block_order: tuple[str, str, str]  # the blocks' order in CALVIN's scene_obs (the scene's movable objects)
+    # Block sampling surfaces (calvin_env conf/scene/calvin_scene_<X>.yaml `surfaces`):
+    # name -> ((x_min, x_max), (y_min, y_max)), at the block-centre height z 0.46.
+    surfaces: dict[str, tuple[tuple[float, float], tuple[float, float]]]
     desk_rgba: RGBA
     front_rgba: RGBA  # drawer and sliding door
 
@@ -93,6 +99,12 @@ LAYOUTS = {
         shelf_x=(-0.364, 0.164),
         drawer_x=0.10,
         block_sizes={"red": "middle", "blue": "big", "pink": "small"},
+        block_order=("pink", "blue", "red"),
+        surfaces={
+            "table": ((-0.2, 0.35), (-0.15, -0.03)),
+            "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
+            "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
+        },
         desk_rgba=(0.3, 0.12, 0.07, 1.0),  # dark mahogany
         front_rgba=(0.3, 0.12, 0.07, 1.0),
     ),
@@ -106,6 +118,12 @@ LAYOUTS = {
         shelf_x=(-0.184, 0.344),
         drawer_x=0.18,
         block_sizes={"red": "small", "blue": "big", "pink": "middle"},
+        block_order=("red", "blue", "pink"),
+        surfaces={
+            "table": ((-0.35, 0.15), (-0.15, -0.03)),
+            "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
+            "slider_right": ((0.15, 0.33), (0.05, 0.12)),
+        },
         desk_rgba=(0.87, 0.76, 0.58, 1.0),  # pale wood
         front_rgba=(0.87, 0.76, 0.58, 1.0),
     ),
@@ -119,6 +137,12 @@ LAYOUTS = {
         shelf_x=(-0.184, 0.344),
         drawer_x=0.10,
         block_sizes={"red": "big", "blue": "small", "pink": "middle"},
+        block_order=("blue", "red", "pink"),
+        surfaces={
+            "table": ((0.0, 0.35), (-0.15, -0.03)),
+            "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
+            "slider_right": ((0.15, 0.30), (0.05, 0.12)),
+        },
         desk_rgba=(0.72, 0.55, 0.33, 1.0),  # oak
         front_rgba=MAHOGANY,
     ),
@@ -132,6 +156,12 @@ LAYOUTS = {
         shelf_x=(-0.364, 0.164),
         drawer_x=0.18,
         block_sizes={"red": "middle", "blue": "small", "pink": "big"},
+        block_order=("red", "blue", "pink"),
+        surfaces={
+            "table": ((0.0, 0.35), (-0.15, -0.03)),
+            "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
+            "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
+        },
         desk_rgba=(0.5, 0.45, 0.4, 1.0),  # greyish-brown wood
         front_rgba=(0.5, 0.45, 0.4, 1.0),
     ),
@@ -144,6 +174,11 @@ def get_layout(scene: str) -> SceneLayout:
     if scene not in LAYOUTS:
         raise ValueError(f"Unknown CALVIN scene {scene!r}; valid scenes: {', '.join(SCENES)}")
     return LAYOUTS[scene]
+
+
+def block_order(scene: str) -> tuple[str, str, str]:
+    """The colours of the three blocks in the order CALVIN's scene_obs lists them in `scene`."""
+    return get_layout(scene).block_order
 
 
 @dataclass(frozen=True)

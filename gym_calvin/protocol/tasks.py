@@ -20,7 +20,7 @@ from functools import partial
 
 import numpy as np
 
-from gym_calvin.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, ROBOT, SHELF, SceneState
+from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, ROBOT, SHELF, SceneState
 
 # The order is CALVIN's (calvin_models/calvin_agent/evaluation/multistep_sequences.py `tasks`);
 # the chain generator draws task indices into this tuple, so the order is part of the benchmark.

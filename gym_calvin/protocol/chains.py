@@ -21,13 +21,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gym_calvin.state import BLOCK_COLORS, BUTTON, DESK, DRAWER, FLOOR, ROBOT, SHELF, SceneState
-from gym_calvin.tasks import TASK_NAMES, check_task_name
+from gym_calvin.protocol.tasks import TASK_NAMES, check_task_name
+from gym_calvin.sim.assets import (
+    BLOCK_HEIGHT,
+    DRAWER_CENTER_Y,
+    DRAWER_FLOOR_TOP_Z,
+    DRAWER_UPPER,
+    SWITCH_UPPER,
+    get_layout,
+)
+from gym_calvin.sim.state import BLOCK_COLORS, BUTTON, DESK, DRAWER, FLOOR, ROBOT, SHELF, SceneState
 
-SCENES = ("A", "B", "C", "D")
 BLOCK_KEYS = tuple(f"{color}_block" for color in BLOCK_COLORS)
 CHAIN_LENGTH = 5  # multistep_sequences.py seq_len
 NUM_EVAL_CHAINS = 1000  # CALVIN's evaluation protocol
+SUBTASK_MAX_STEPS = 360  # calvin_agent/evaluation/evaluate_policy.py EP_LEN
+LONG_HORIZON = "long_horizon"  # the task name of an episode that runs a whole chain
 SHUFFLE_SEED = 0  # multistep_sequences.py temp_seed(0) around the final shuffle
 _PERMUTATION_BATCH = 2048  # a speed knob only: the chains do not depend on it
 
@@ -299,6 +308,19 @@ def sample_task_initial_state(task: str, rng: np.random.Generator) -> dict:
     return dict(candidates[rng.integers(len(candidates))])
 
 
+def chain_index(seed: int) -> int:
+    """The evaluation chain a long-horizon episode seeded with `seed` runs: `seed % 1000`.
+
+    lerobot-eval seeds episode i with `--seed` (default 1000) + i, so its first N episodes run
+    CALVIN's first N chains."""
+    return int(seed) % NUM_EVAL_CHAINS
+
+
+def max_episode_steps(task: str) -> int:
+    """A chain gets 360 steps for each of its 5 subtasks, a single task 360."""
+    return CHAIN_LENGTH * SUBTASK_MAX_STEPS if task == LONG_HORIZON else SUBTASK_MAX_STEPS
+
+
 def grasped_block(state: dict) -> str | None:
     """The colour of the block the symbolic state has in the gripper, if any."""
     held = [block.removesuffix("_block") for block in BLOCK_KEYS if state[block] == "grasped"]
@@ -307,77 +329,23 @@ def grasped_block(state: dict) -> str | None:
 
 # ---- symbolic -> physical ----
 
-# calvin_models/calvin_agent/evaluation/utils.py get_env_state_for_initial_condition (scene D); the
-# slider's "left" is the joint's upper limit, which differs per scene (calvin_table_{A..D} URDFs).
-SLIDER_LEFT_JOINT = {"A": 0.28, "B": 0.304, "C": 0.24, "D": 0.28}
-DRAWER_OPEN_JOINT = 0.22
-SWITCH_ON_JOINT = 0.088
+# calvin_models/calvin_agent/evaluation/utils.py get_env_state_for_initial_condition (scene D):
+# the slider's "left" is the door joint's upper limit, an open drawer its upper limit, a bulb that
+# is on the switch at its upper limit; the start slots of the blocks and their yaw range.
 BLOCK_YAW_RANGE = (np.pi / 2 - np.pi / 8, np.pi / 2 + np.pi / 8)
 D_TABLE_SLOTS = ((0.05, -0.12, 0.46), (0.23, -0.12, 0.46))
 D_CABINET_SLOTS = {"slider_left": (-0.2409, 0.0924, 0.461), "slider_right": (0.0703, 0.0924, 0.461)}
-BLOCK_HEIGHT = 0.04  # every CALVIN block is 4 cm tall (calvin_env data/blocks)
-
-# Block sampling surfaces per scene, ((x_min, x_max), (y_min, y_max)), from calvin_env
-# conf/scene/calvin_scene_{A,B,C,D}.yaml `surfaces`.
-SURFACES = {
-    "A": {
-        "table": ((-0.2, 0.35), (-0.15, -0.03)),
-        "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
-        "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
-    },
-    "B": {
-        "table": ((-0.35, 0.15), (-0.15, -0.03)),
-        "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
-        "slider_right": ((0.15, 0.33), (0.05, 0.12)),
-    },
-    "C": {
-        "table": ((0.0, 0.35), (-0.15, -0.03)),
-        "slider_left": ((-0.12, 0.06), (0.05, 0.12)),
-        "slider_right": ((0.15, 0.30), (0.05, 0.12)),
-    },
-    "D": {
-        "table": ((0.0, 0.35), (-0.15, -0.03)),
-        "slider_left": ((-0.32, -0.16), (0.05, 0.12)),
-        "slider_right": ((-0.05, 0.13), (0.05, 0.12)),
-    },
-}
-
-# Drawer box per scene: centre x (calvin_table_{A..D} drawer joint origin x 0.8 scaling); centre y
-# at joint 0 and floor top (calvin_table_D drawer_link mesh bounds x 0.8).
-DRAWER_CENTER_X = {"A": 0.10, "B": 0.18, "C": 0.10, "D": 0.18}
-DRAWER_CENTER_Y_CLOSED = -0.10
-DRAWER_FLOOR_Z = 0.342
-
 # The robot's neutral tool-centre point and yaw (calvin utils.py robot_obs). A grasped block sits
 # there with the tool's yaw, so that the fingers close across its 4 cm side.
 NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
 NEUTRAL_TCP_YAW = 1.50013585
 
-# The order of the blocks in scene_obs per scene (the movable objects in calvin_scene_{A..D}.yaml).
-SCENE_BLOCK_ORDER = {
-    "A": ("pink", "blue", "red"),
-    "B": ("red", "blue", "pink"),
-    "C": ("blue", "red", "pink"),
-    "D": ("red", "blue", "pink"),
-}
-
-
-def _check_scene(scene: str) -> None:
-    if scene not in SCENES:
-        raise ValueError(f"unknown CALVIN scene {scene!r}; valid scenes: {', '.join(SCENES)}")
-
-
-def block_order(scene: str) -> tuple[str, str, str]:
-    """The colours of the three blocks in the order CALVIN's scene_obs lists them in `scene`."""
-    _check_scene(scene)
-    return SCENE_BLOCK_ORDER[scene]
-
 
 def _scene_slot(scene: str, surface: str, d_slot: tuple[float, float, float]) -> np.ndarray:
     """CALVIN gives start slots for scene D only; elsewhere a slot sits at the same relative
     position inside that scene's sampling surface as the D slot inside D's surface."""
-    (dx0, dx1), (dy0, dy1) = SURFACES["D"][surface]
-    (x0, x1), (y0, y1) = SURFACES[scene][surface]
+    (dx0, dx1), (dy0, dy1) = get_layout("D").surfaces[surface]
+    (x0, x1), (y0, y1) = get_layout(scene).surfaces[surface]
     fx = (d_slot[0] - dx0) / (dx1 - dx0)
     fy = (d_slot[1] - dy0) / (dy1 - dy0)
     return np.array([x0 + fx * (x1 - x0), y0 + fy * (y1 - y0), d_slot[2]])
@@ -385,7 +353,7 @@ def _scene_slot(scene: str, surface: str, d_slot: tuple[float, float, float]) ->
 
 def block_slots(scene: str) -> dict[str, np.ndarray]:
     """Block start positions in `scene`: "table" (2, 3), "slider_left" (3,), "slider_right" (3,)."""
-    _check_scene(scene)
+    get_layout(scene)
     return {
         "table": np.stack([_scene_slot(scene, "table", slot) for slot in D_TABLE_SLOTS]),
         **{side: _scene_slot(scene, side, slot) for side, slot in D_CABINET_SLOTS.items()},
@@ -425,10 +393,10 @@ def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator)
     middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
     slot), a "grasped" block at the neutral tool-centre point with the tool's yaw.
     """
-    _check_scene(scene)
+    layout = get_layout(scene)
     _check_placeable(initial_state)
     slots = block_slots(scene)
-    drawer_joint = DRAWER_OPEN_JOINT if initial_state["drawer"] == "open" else 0.0
+    drawer_joint = DRAWER_UPPER if initial_state["drawer"] == "open" else 0.0
     table_slots = iter(rng.permutation(slots["table"]))
     yaws = {color: rng.uniform(*BLOCK_YAW_RANGE) for color in BLOCK_COLORS}
     positions: dict[str, np.ndarray] = {}
@@ -441,9 +409,9 @@ def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator)
         elif place == "drawer":
             positions[color] = np.array(
                 [
-                    DRAWER_CENTER_X[scene],
-                    DRAWER_CENTER_Y_CLOSED - drawer_joint,
-                    DRAWER_FLOOR_Z + BLOCK_HEIGHT / 2,
+                    layout.drawer_x,
+                    DRAWER_CENTER_Y - drawer_joint,
+                    DRAWER_FLOOR_TOP_Z + BLOCK_HEIGHT / 2,
                 ]
             )
         elif place == "grasped":
@@ -454,12 +422,12 @@ def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator)
             positions[color] = positions[bottom] + (0.0, 0.0, BLOCK_HEIGHT)
 
     scene_obs = np.zeros(24)
-    scene_obs[0] = SLIDER_LEFT_JOINT[scene] if initial_state["slider"] == "left" else 0.0
+    scene_obs[0] = layout.slide_upper if initial_state["slider"] == "left" else 0.0
     scene_obs[1] = drawer_joint
-    scene_obs[3] = SWITCH_ON_JOINT if initial_state["lightbulb"] == 1 else 0.0
+    scene_obs[3] = SWITCH_UPPER if initial_state["lightbulb"] == 1 else 0.0
     scene_obs[4] = initial_state["lightbulb"]
     scene_obs[5] = initial_state["led"]
-    for i, color in enumerate(SCENE_BLOCK_ORDER[scene]):
+    for i, color in enumerate(layout.block_order):
         scene_obs[6 + 6 * i : 9 + 6 * i] = positions[color]
         scene_obs[11 + 6 * i] = yaws[color]
     return scene_obs
@@ -468,14 +436,15 @@ def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator)
 # ---- physical -> symbolic ----
 
 SLIDER_LEFT_ABOVE = 0.14  # half the A/D slide range: past this the door counts as "left"
-DRAWER_OPEN_ABOVE = DRAWER_OPEN_JOINT / 2
+DRAWER_OPEN_ABOVE = DRAWER_UPPER / 2
 STACK_MIN_DZ = BLOCK_HEIGHT / 2  # a block resting on another sits one block height higher
 
 
 def _cabinet_side(scene: str, x: float) -> str:
     """The cabinet side whose sampling surface centre is nearer in x."""
-    (l0, l1), _ = SURFACES[scene]["slider_left"]
-    (r0, r1), _ = SURFACES[scene]["slider_right"]
+    surfaces = get_layout(scene).surfaces
+    (l0, l1), _ = surfaces["slider_left"]
+    (r0, r1), _ = surfaces["slider_right"]
     return "slider_left" if abs(x - (l0 + l1) / 2) < abs(x - (r0 + r1) / 2) else "slider_right"
 
 
@@ -503,7 +472,7 @@ def block_place(state: SceneState, color: str, scene: str = "D") -> str:
 
 def symbolic_state(state: SceneState, scene: str = "D") -> dict:
     """The symbolic state (CALVIN's keys) of a physical scene; `scene` tells the cabinet sides apart."""
-    _check_scene(scene)
+    get_layout(scene)
     places = {f"{color}_block": block_place(state, color, scene) for color in BLOCK_COLORS}
     return {
         "led": int(state.led),

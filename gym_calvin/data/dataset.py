@@ -24,7 +24,7 @@ import pandas as pd
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 
-from gym_calvin.state import BLOCK_COLORS
+from gym_calvin.sim.state import BLOCK_COLORS
 
 FPS = 30  # CALVIN records play data and controls the robot at 30 Hz (calvin_env control_freq)
 ROBOT_TYPE = "franka_panda"

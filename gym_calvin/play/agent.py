@@ -1,7 +1,7 @@
 """A scripted play agent: performs each of CALVIN's 34 tasks from the env's true state, and
 records play episodes (random applicable tasks back to back) with sparse language windows.
 
-The agent reads block poses, joint values and the desk's geometry (`gym_calvin.assets`) from the
+The agent reads block poses, joint values and the desk's geometry (`gym_calvin.sim.assets`) from the
 env and plans each task as a few tool-pose waypoints (approach, contact, manipulate, retreat).
 Every waypoint, speed, pause and grasp choice is drawn at random, and a slowly drifting offset is
 added in free space, so that one task yields many different trajectories, as human play does.
@@ -13,7 +13,7 @@ IK target, so a hand that is blocked (by a block under the fingers, a joint limi
 target ever further away until the arm folds into a pose it cannot leave; `bounded_step` keeps the
 target within a few centimetres of the hand, as an operator lets go of a blocked motion.
 
-    python -m gym_calvin.play_agent --trials 20   # per-task success rates under the oracles
+    python -m gym_calvin.play.agent --trials 20   # per-task success rates under the oracles
 """
 
 from __future__ import annotations
@@ -26,8 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 from tqdm import tqdm
 
-from gym_calvin import assets, sequences
-from gym_calvin.dataset import (
+from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
     ACTION,
     ENVIRONMENT_STATE,
@@ -37,17 +36,19 @@ from gym_calvin.dataset import (
     LanguageWindow,
 )
 from gym_calvin.env import CalvinEnv
-from gym_calvin.language import TRAIN_SENTENCES
-from gym_calvin.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
-from gym_calvin.sequences import (
+from gym_calvin.protocol import chains as sequences
+from gym_calvin.protocol.chains import (
     STATE_VALUES,
     initial_scene_obs,
     initial_states,
     next_state,
     symbolic_state,
 )
-from gym_calvin.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, SLIDE_DOOR, SWITCH
-from gym_calvin.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, TASK_NAMES, is_task_done
+from gym_calvin.protocol.language import TRAIN_SENTENCES
+from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, TASK_NAMES, is_task_done
+from gym_calvin.sim import assets
+from gym_calvin.sim.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
+from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, SLIDE_DOOR, SWITCH
 
 OPEN, CLOSE = 1.0, -1.0
 
@@ -413,7 +414,7 @@ class PlayAgent:
         block = self._block(color)
         rotation = self._grasp_rotation(color, preferred)
         grasp = block.pos + (*self.rng.normal(0.0, 0.002, 2), self.rng.uniform(*GRASP_TCP_ABOVE_CENTER))
-        grasp[2] = max(grasp[2], block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + 0.008)
+        grasp[2] = max(grasp[2], block.pos[2] - assets.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + 0.008)
         above = grasp + (*self.rng.normal(0.0, 0.01, 2), self.rng.uniform(*APPROACH_HEIGHT))
         yield from self._move(above, rotation, OPEN)
         yield from self._pause()
@@ -508,7 +509,7 @@ class PlayAgent:
         block = self._block(color)
         half = self._half_extent(color, float(block.euler[2]))
         side = -np.sign(dx)
-        z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
+        z = block.pos[2] - assets.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
         start = np.array(
             [block.pos[0] + side * (half[0] + PUSH_FINGER_START), block.pos[1] + self.rng.normal(0.0, 0.006), z]
         )
@@ -539,7 +540,7 @@ class PlayAgent:
         obstacles += [
             (other.pos[:2], self._half_extent(c, float(other.euler[2])))
             for c, other in state.blocks.items()
-            if c != color and abs(other.pos[2] - block.pos[2]) < sequences.BLOCK_HEIGHT
+            if c != color and abs(other.pos[2] - block.pos[2]) < assets.BLOCK_HEIGHT
         ]
         for center, extent in obstacles:
             ahead = sign * (center[0] - block.pos[0])
@@ -587,7 +588,7 @@ class PlayAgent:
         yaws = grasp_yaws(float(block.euler[2]), self._is_cube(color))
         clear = np.ones(len(yaws), dtype=bool)
         for other_color, other in state.blocks.items():
-            if other_color == color or abs(other.pos[2] - block.pos[2]) > sequences.BLOCK_HEIGHT / 2:
+            if other_color == color or abs(other.pos[2] - block.pos[2]) > assets.BLOCK_HEIGHT / 2:
                 continue
             lx, ly, _ = self._block_size(other_color)
             for i, yaw in enumerate(yaws):
@@ -758,7 +759,7 @@ class PlayAgent:
         x = self.layout.drawer_x + self.rng.uniform(-0.1, 0.1)
         # The part of the drawer in front of the desk top: y in [-0.181 - drawer, -0.181].
         y = -assets.DESK_HALF_Y - drawer * self.rng.uniform(0.35, 0.6)
-        z = assets.DRAWER_FLOOR_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.01, 0.03)
+        z = assets.DRAWER_FLOOR_TOP_Z + assets.BLOCK_HEIGHT / 2 + self.rng.uniform(0.01, 0.03)
         yield from self._move(self._cmd.pos + (0.0, 0.0, 0.04))
         yield from self._release_at((x, y, z), color)
 
@@ -769,7 +770,7 @@ class PlayAgent:
         lo, hi = self._cabinet_opening()
         x = self._cabinet_x(self.rng.uniform(lo, hi), CABINET_PLACE_CLEARANCE)
         y = 0.09 + self.rng.normal(0.0, 0.008)
-        z = assets.SHELF_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.008, 0.015)
+        z = assets.SHELF_TOP_Z + assets.BLOCK_HEIGHT / 2 + self.rng.uniform(0.008, 0.015)
         offset = self._held_offset(color)
         tilt = self.rng.uniform(*CABINET_PLACE_TILT)
         rotation = tool_rotation(tool_yaw(self._cmd.rotation), tilt)
@@ -800,11 +801,11 @@ class PlayAgent:
         turn = turn - np.pi * np.round(turn / np.pi)
         rotation = Rotation.from_euler("z", turn) * self._cmd.rotation
         yield from self._move(self._cmd.pos, rotation)
-        center = bottom.pos + (*self.rng.normal(0.0, 0.003, 2), sequences.BLOCK_HEIGHT + self.rng.uniform(0.004, 0.01))
+        center = bottom.pos + (*self.rng.normal(0.0, 0.003, 2), assets.BLOCK_HEIGHT + self.rng.uniform(0.004, 0.01))
         yield from self._release_at(center, color)
 
     def _free_table_spot(self, avoid: list[np.ndarray]) -> np.ndarray:
-        (x0, x1), (y0, y1) = sequences.SURFACES[self.env.scene]["table"]
+        (x0, x1), (y0, y1) = self.layout.surfaces["table"]
         for _ in range(100):
             spot = np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1)])
             if all(np.linalg.norm(spot - a[:2]) > 0.1 for a in avoid):
@@ -836,7 +837,7 @@ class PlayAgent:
         yield from self._move(self._cmd.pos + (0.0, 0.0, self.rng.uniform(0.06, 0.1)), drift=False)
         others = [b.pos for c, b in self.env.scene_state().blocks.items() if c != color]
         spot = self._free_table_spot(others)
-        z = assets.DESK_TOP_Z + sequences.BLOCK_HEIGHT / 2 + self.rng.uniform(0.004, 0.01)
+        z = assets.DESK_TOP_Z + assets.BLOCK_HEIGHT / 2 + self.rng.uniform(0.004, 0.01)
         yield from self._release_at((*spot, z), color)
 
     def _push_into_drawer(self) -> Iterator[np.ndarray]:
@@ -856,7 +857,7 @@ class PlayAgent:
             yield from self._retreat_up()
             block = self._block(color)
             half = self._half_extent(color, float(block.euler[2]))
-        z = block.pos[2] - sequences.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
+        z = block.pos[2] - assets.BLOCK_HEIGHT / 2 + FINGERTIP_BELOW_TCP + self.rng.uniform(0.008, 0.018)
         start = np.array([block.pos[0] + self.rng.normal(0.0, 0.003), block.pos[1] + half[1] + 0.03, z])
         # Leaning forward keeps the hand off the sliding door's handle behind the block.
         rotation = tool_rotation(PREFERRED_YAW + self.rng.normal(0.0, 0.2), self.rng.uniform(*PUSH_IN_TILT))
@@ -1079,7 +1080,7 @@ def main(argv=None) -> None:
         default=0,
         help="instead: success in N state-only play episodes of 800 frames, and completions per 100 frames",
     )
-    parser.add_argument("--scene", choices=sequences.SCENES, default="D")
+    parser.add_argument("--scene", choices=assets.SCENES, default="D")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="*", default=list(TASK_NAMES), help="a subset of the 34 tasks")
     args = parser.parse_args(argv)

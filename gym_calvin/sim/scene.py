@@ -1,9 +1,6 @@
 """The CALVIN tabletop in a PyBullet client: loading, joint dynamics, lights and `scene_obs`.
 
-`scene_obs` (24) is CALVIN's: slide, drawer, button and switch joints, lightbulb (0/1), LED (0/1),
-then three blocks (xyz + Euler xyz each) in the scene's own block order. `to_rgb_order` and
-`from_rgb_order` convert between that and the red, blue, pink order the LeRobot-facing
-`environment_state` always uses, so that data from scenes A-D mix.
+`scene_obs` (24) is CALVIN's (`gym_calvin.sim.scene_obs`).
 """
 
 from __future__ import annotations
@@ -14,10 +11,10 @@ import weakref
 import numpy as np
 import pybullet
 
-from gym_calvin import assets
-from gym_calvin.robot import ROBOT_BASE
-from gym_calvin.sequences import block_order
-from gym_calvin.state import (
+from gym_calvin.sim import assets
+from gym_calvin.sim.robot import ROBOT_BASE
+from gym_calvin.sim.scene_obs import BLOCK_DIM, BLOCKS_START, SCENE_OBS_DIM
+from gym_calvin.sim.state import (
     BLOCK_COLORS,
     BUTTON,
     DESK,
@@ -47,10 +44,7 @@ BLOCK_LATERAL_FRICTION = 0.7
 BLOCK_SPINNING_FRICTION = 0.001
 PARKING_HEIGHT = 5.0  # m, where blocks wait between episodes (our design)
 
-SCENE_OBS_DIM = 24
 JOINT_PARTS = (SLIDE_DOOR, DRAWER, BUTTON, SWITCH)  # order of the joints in scene_obs
-BLOCKS_START = 6  # index of the first block in scene_obs
-BLOCK_DIM = 6
 
 # Which desk link counts as which contact part (state.py names).
 _LINK_PARTS = {
@@ -89,33 +83,6 @@ class PhysicsClient:
 
     def close(self):
         self._disconnect()
-
-
-@functools.cache
-def _block_permutation(scene: str) -> np.ndarray:
-    """Index array that reorders a scene_obs from CALVIN's block order to red, blue, pink."""
-    order = block_order(scene)
-    index = list(range(BLOCKS_START))
-    for color in BLOCK_COLORS:
-        start = BLOCKS_START + BLOCK_DIM * order.index(color)
-        index.extend(range(start, start + BLOCK_DIM))
-    return np.array(index)
-
-
-def to_rgb_order(scene_obs: np.ndarray, scene: str) -> np.ndarray:
-    """scene_obs (..., 24) in CALVIN's block order of `scene` -> blocks as red, blue, pink."""
-    scene_obs = np.asarray(scene_obs)
-    if scene_obs.shape[-1] != SCENE_OBS_DIM:
-        raise ValueError(f"scene_obs must have {SCENE_OBS_DIM} values in its last axis, got shape {scene_obs.shape}")
-    return scene_obs[..., _block_permutation(scene)]
-
-
-def from_rgb_order(scene_obs: np.ndarray, scene: str) -> np.ndarray:
-    """Inverse of `to_rgb_order`: blocks as red, blue, pink -> CALVIN's block order of `scene`."""
-    scene_obs = np.asarray(scene_obs)
-    if scene_obs.shape[-1] != SCENE_OBS_DIM:
-        raise ValueError(f"scene_obs must have {SCENE_OBS_DIM} values in its last axis, got shape {scene_obs.shape}")
-    return scene_obs[..., np.argsort(_block_permutation(scene))]
 
 
 class TabletopScene:
@@ -159,7 +126,7 @@ class TabletopScene:
                 uid, -1, lateralFriction=BLOCK_LATERAL_FRICTION, spinningFriction=BLOCK_SPINNING_FRICTION
             )
             self.block_uids[color] = uid
-        self._block_order_uids = tuple(self.block_uids[c] for c in block_order(scene))
+        self._block_order_uids = tuple(self.block_uids[c] for c in assets.block_order(scene))
 
         self._parts: dict[tuple[int, int], str] = {
             (self.desk_uid, -1 if name == "base" else links[name]): part for name, part in _LINK_PARTS.items()

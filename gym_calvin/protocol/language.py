@@ -9,8 +9,8 @@ CALVIN does.
 
 from __future__ import annotations
 
-from gym_calvin.state import BLOCK_COLORS
-from gym_calvin.tasks import TASK_NAMES, check_task_name
+from gym_calvin.protocol.tasks import TASK_NAMES, check_task_name
+from gym_calvin.sim.state import BLOCK_COLORS
 
 # Tasks whose evaluation sentence names a block colour, as templates over {color}.
 _EVAL_BLOCK_TEMPLATES = {
