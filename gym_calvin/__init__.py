@@ -20,7 +20,7 @@ heavier than the protocol; importing `gym_calvin.env_config` registers LeRobot's
 import gymnasium as gym
 
 from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences, max_episode_steps
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 __all__ = ["LONG_HORIZON", "TASK_NAMES", "chain_index", "get_sequences", "max_episode_steps"]
 

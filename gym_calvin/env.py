@@ -28,7 +28,8 @@ from gymnasium import spaces
 from gym_calvin.protocol import chains as sequences
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.protocol.tasks import TASK_NAMES, is_task_done
+from gym_calvin.protocol.task_specs import TASK_NAMES
+from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
 from gym_calvin.sim.robot import PandaRobot
 from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene

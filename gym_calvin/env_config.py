@@ -30,7 +30,7 @@ from gym_calvin.env import (
 from gym_calvin.goal_images import GOAL_TYPES, make_calvin_env
 from gym_calvin.protocol.chains import LONG_HORIZON, max_episode_steps
 from gym_calvin.protocol.results import CHAIN_SUITE, TASK_SUITE
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
 

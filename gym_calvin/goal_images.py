@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 from gym_calvin.env import LANGUAGE_GOAL_TYPES, STATIC_CAMERA, CalvinEnv
 from gym_calvin.play.agent import PlayAgent, perform, settle
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 GOAL_TYPES = (*LANGUAGE_GOAL_TYPES, "image")
 GOAL_ATTEMPTS = 3  # agent runs (fresh random motions) before a goal counts as not reached

@@ -1,4 +1,9 @@
-"""The play-dataset schema and PlayDatasetWriter (gym_calvin/dataset.py)."""
+"""The play-dataset schema and PlayDatasetWriter (gym_calvin/data/dataset.py)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -284,3 +289,28 @@ def test_existing_data_is_never_lost(tmp_path):
 def test_reading_annotations_of_a_dataset_without_them_is_an_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="language_annotations.parquet"):
         read_language_annotations(tmp_path)
+
+
+WRITE_LABELLED_EPISODE = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_dataset import REPO_ID, state_frame
+from gym_calvin.data.dataset import LanguageWindow, PlayDatasetWriter
+with PlayDatasetWriter({root!r}, REPO_ID, cameras=False) as writer:
+    for step in range(40):
+        writer.add_frame(state_frame(step))
+    writer.save_episode(windows=[LanguageWindow(i, i + 4, f"task_{{i}}", f"sentence {{i}}") for i in range(0, 40, 5)])
+"""
+
+
+def test_task_indices_do_not_depend_on_the_hash_seed(tmp_path):
+    """LeRobot numbers new tasks in a set's order; the writer registers them in order of appearance."""
+    tables = []
+    for hash_seed in ("1", "2"):
+        root = tmp_path / f"play_{hash_seed}"
+        code = WRITE_LABELLED_EPISODE.format(tests=str(Path(__file__).parent), root=str(root))
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        subprocess.run([sys.executable, "-c", code], check=True, env=env, capture_output=True)
+        tables.append(LeRobotDataset(REPO_ID, root=root).meta.tasks)
+    assert tables[0].equals(tables[1])
+    assert list(tables[0].index) == [f"sentence {i}" for i in range(0, 40, 5)]

@@ -10,7 +10,7 @@ from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim import assets
 from gym_calvin.sim.assets import block_order
 from gym_calvin.sim.scene_obs import from_rgb_order, to_rgb_order

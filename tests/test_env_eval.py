@@ -16,7 +16,7 @@ from gym_calvin.goal_images import GoalImages
 from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES
 from gym_calvin.protocol.results import calvin_table
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 STILL = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32)
 

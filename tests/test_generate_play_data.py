@@ -22,7 +22,7 @@ from gym_calvin.data.dataset import (
 from gym_calvin.play import generate as play_generate
 from gym_calvin.play.agent import WINDOW_LENGTH, PlayEpisode
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -67,5 +68,9 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
         ],
         cwd=tmp_path,
     )
-    assert "Resuming" in log or "resum" in log.lower()
+    # The resumed run starts at step 4: it logs steps 5 and 6 only and saves the step-6 checkpoint.
+    logged = [int(step) for step in re.findall(r"\bstep:(\d+)\b", log)]
+    assert logged == [5, 6], logged
     assert (output / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").exists()
+    state = output / "checkpoints" / "000006" / "training_state" / "training_step.json"
+    assert json.loads(state.read_text())["step"] == 6

@@ -25,7 +25,7 @@ from gym_calvin.play.agent import (
     tool_rotation,
 )
 from gym_calvin.protocol.chains import initial_scene_obs, initial_states
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim import assets
 from gym_calvin.sim.assets import BLOCK_HEIGHT, block_order
 from gym_calvin.sim.scene_obs import BLOCK_DIM, BLOCKS_START

@@ -16,7 +16,7 @@ from gym_calvin.protocol.results import (
     success_rates,
     task_suite_table,
 )
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 
 def eval_info(*groups: tuple[str, int, list[float]]) -> dict:

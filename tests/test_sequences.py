@@ -22,7 +22,7 @@ from gym_calvin.protocol.chains import (
     sample_task_initial_state,
     symbolic_state,
 )
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES, eval_sentence
-from gym_calvin.protocol.tasks import TASK_NAMES, is_task_done, relative_rotation_deg
+from gym_calvin.protocol.task_specs import TASK_NAMES
+from gym_calvin.protocol.tasks import is_task_done, relative_rotation_deg
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
 
 YAW = np.pi / 2

@@ -245,6 +245,10 @@ class PlayDatasetWriter:
         # LeRobot takes the task per frame at add_frame(); replacing the buffered placeholders
         # lets a task be labelled after it was performed, without holding frames in memory.
         dataset.writer.episode_buffer["task"] = tasks
+        # LeRobot numbers an episode's new tasks in the iteration order of a set of strings, which
+        # changes with Python's hash seed; registering them first, in the order they appear, keeps
+        # task_index the same for the same data.
+        dataset.meta.save_episode_tasks(list(dict.fromkeys(tasks)))
         first_index = self.num_frames
         # Sequential encoding: LeRobot's parallel path forks a process pool from this (threaded)
         # process per episode, which risks deadlocks in long conversions for little gain here.

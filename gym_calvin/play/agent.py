@@ -45,7 +45,8 @@ from gym_calvin.protocol.chains import (
     symbolic_state,
 )
 from gym_calvin.protocol.language import TRAIN_SENTENCES
-from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, TASK_NAMES, is_task_done
+from gym_calvin.protocol.task_specs import TASK_NAMES, task_spec
+from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE, is_task_done
 from gym_calvin.sim import assets
 from gym_calvin.sim.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
 from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, SLIDE_DOOR, SWITCH
@@ -371,35 +372,10 @@ class PlayAgent:
 
     def motion(self, task: str) -> Iterator[np.ndarray]:
         """Absolute actions that perform `task` from the env's current state, then back off."""
-        if task not in TASK_NAMES:
-            raise ValueError(f"unknown CALVIN task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+        spec = task_spec(task)
         self._cmd = self._measured()
         self._drift = np.zeros(3)
-        words = task.split("_")
-        if words[0] == "rotate":
-            plan = self._rotate(words[1], words[3])
-        elif words[0] == "push" and words[1] != "into":
-            plan = self._push_block(words[1], words[3])
-        elif words[0] == "lift":
-            plan = self._lift(words[1], words[3])
-        elif task in ("move_slider_left", "move_slider_right"):
-            plan = self._move_slider(words[2])
-        elif task in ("open_drawer", "close_drawer"):
-            plan = self._open_drawer() if words[0] == "open" else self._close_drawer()
-        elif task == "place_in_slider":
-            plan = self._place_in_slider()
-        elif task == "place_in_drawer":
-            plan = self._place_in_drawer()
-        elif task == "stack_block":
-            plan = self._stack()
-        elif task == "unstack_block":
-            plan = self._unstack()
-        elif words[2] == "lightbulb":
-            plan = self._switch(on=words[1] == "on")
-        elif words[2] == "led":
-            plan = self._press_button()
-        else:
-            plan = self._push_into_drawer()
+        plan = FAMILY_PLANS[spec.family](self, **spec.args)
         yield from self._pause()
         yield from plan
         yield from self._pause()
@@ -556,18 +532,25 @@ class PlayAgent:
         """Whether the agent can do `task` in the scene as it is (the symbolic state allows more:
         a block with another one right beside it cannot be pushed towards it, nor grasped across
         it, and a drawer half open can be moved by less than CALVIN's threshold either way)."""
-        words = task.split("_")
-        if words[0] == "push" and words[1] in BLOCK_COLORS:
-            return self.push_room(words[1], words[3]) >= PUSH_MIN_ROOM
-        if words[0] == "rotate":
-            return self._block(words[1]).pos[0] <= REACH_X and bool(self._clear_grasp_yaws(words[1]).size)
-        if task == "unstack_block":
-            return self._unstack_color() is not None
-        if task.startswith("lift") and words[3] == "table":
-            return bool(self._clear_grasp_yaws(words[1]).size)
-        if task in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"):
-            return self.joint_travel(task) > JOINT_MARGIN + (DRAWER_MIN_MOVE if "drawer" in task else SLIDER_MIN_MOVE)
-        return True
+        spec = task_spec(task)
+        check = FAMILY_FEASIBILITY.get(spec.family)
+        return True if check is None else check(self, task, **spec.args)
+
+    def _can_push(self, task: str, color: str, direction: str) -> bool:
+        return self.push_room(color, direction) >= PUSH_MIN_ROOM
+
+    def _can_rotate(self, task: str, color: str, direction: str) -> bool:
+        return self._block(color).pos[0] <= REACH_X and bool(self._clear_grasp_yaws(color).size)
+
+    def _can_lift(self, task: str, color: str, surface: str) -> bool:
+        return surface != "table" or bool(self._clear_grasp_yaws(color).size)
+
+    def _can_unstack(self, task: str) -> bool:
+        return self._unstack_color() is not None
+
+    def _can_move_joint(self, task: str, direction: str) -> bool:
+        threshold = DRAWER_MIN_MOVE if "drawer" in task else SLIDER_MIN_MOVE
+        return self.joint_travel(task) > JOINT_MARGIN + threshold
 
     def joint_travel(self, task: str) -> float:
         """How far the agent can move the drawer or the sliding door the way `task` asks."""
@@ -660,6 +643,9 @@ class PlayAgent:
         yield from self._move(via, rotation, gripper, settle=False)
         yield from self._move(pregrasp)
 
+    def _move_drawer(self, direction: str) -> Iterator[np.ndarray]:
+        return self._open_drawer() if direction == "open" else self._close_drawer()
+
     def _open_drawer(self) -> Iterator[np.ndarray]:
         """Grasp the handle from the front, fingers closing vertically, and pull."""
         handle, size = self._part_box(DRAWER, pick=lambda box: box.center[1])
@@ -693,6 +679,10 @@ class PlayAgent:
         )
         yield from self._move(self._cmd.pos - (0.0, self.rng.uniform(0.03, 0.06), 0.0), settle=False)
         yield from self._retreat_up()
+
+    def _toggle_light(self, light: str, on: bool) -> Iterator[np.ndarray]:
+        """The bulb follows the switch; the LED toggles at each press of the button."""
+        return self._switch(on=on) if light == "lightbulb" else self._press_button()
 
     def _press_button(self) -> Iterator[np.ndarray]:
         x, y = self.layout.button_xy
@@ -750,6 +740,9 @@ class PlayAgent:
         yield from self._move(target, drift=False, speed_range=CONTACT_SPEED_RANGE)
         yield from self._grip(OPEN)
         yield from self._retreat_up()
+
+    def _place(self, surface: str) -> Iterator[np.ndarray]:
+        return self._place_in_slider() if surface == "slider" else self._place_in_drawer()
 
     def _place_in_drawer(self) -> Iterator[np.ndarray]:
         color = self._held_color()
@@ -866,6 +859,30 @@ class PlayAgent:
         edge = -assets.DESK_HALF_Y - self.rng.uniform(0.02, 0.04)
         yield from self._move((start[0], edge, z), drift=False, speed_range=CONTACT_SPEED_RANGE, settle=False)
         yield from self._move(self._cmd.pos + (0.0, 0.05, 0.1), settle=False)
+
+
+# One plan per task family (`protocol.task_specs`), called with the task's arguments.
+FAMILY_PLANS: dict[str, Callable[..., Iterator[np.ndarray]]] = {
+    "rotate_block": PlayAgent._rotate,
+    "push_block": PlayAgent._push_block,
+    "move_slider": PlayAgent._move_slider,
+    "move_drawer": PlayAgent._move_drawer,
+    "lift_block": PlayAgent._lift,
+    "place_block": PlayAgent._place,
+    "stack_block": PlayAgent._stack,
+    "unstack_block": PlayAgent._unstack,
+    "toggle_light": PlayAgent._toggle_light,
+    "push_into_drawer": PlayAgent._push_into_drawer,
+}
+# What the scene must allow beyond the symbolic state, per family (families not listed: nothing).
+FAMILY_FEASIBILITY: dict[str, Callable[..., bool]] = {
+    "rotate_block": PlayAgent._can_rotate,
+    "push_block": PlayAgent._can_push,
+    "move_slider": PlayAgent._can_move_joint,
+    "move_drawer": PlayAgent._can_move_joint,
+    "lift_block": PlayAgent._can_lift,
+    "unstack_block": PlayAgent._can_unstack,
+}
 
 
 def settle(env: CalvinEnv) -> dict:

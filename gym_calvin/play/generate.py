@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from gym_calvin.data.dataset import LanguageWindow, PlayDatasetWriter
 from gym_calvin.play.agent import CALVIN_D_WINDOWS_PER_FRAME, play_episode_job
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
 
 DEFAULT_EPISODE_LENGTH = 1000  # our design: frames per play episode

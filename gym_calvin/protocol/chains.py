@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gym_calvin.protocol.tasks import TASK_NAMES, check_task_name
+from gym_calvin.protocol.task_specs import TASK_NAMES, TASK_SPECS, check_task_name
 from gym_calvin.sim.assets import (
     BLOCK_HEIGHT,
     DRAWER_CENTER_Y,
@@ -60,25 +60,7 @@ STATE_VALUES: dict[str, tuple] = {
     "grasped": (0, 1),
 }
 
-# multistep_sequences.py `task_categories`: a chain never repeats a category.
-TASK_CATEGORIES: dict[str, int] = {
-    **{f"{verb}_{c}_block_{d}": 1 for verb in ("rotate", "push") for c in BLOCK_COLORS for d in ("right", "left")},
-    "move_slider_left": 2,
-    "move_slider_right": 2,
-    "open_drawer": 3,
-    "close_drawer": 3,
-    **{
-        f"lift_{c}_block_{surface}": category
-        for c in BLOCK_COLORS
-        for surface, category in (("table", 4), ("slider", 5), ("drawer", 6))
-    },
-    "place_in_slider": 7,
-    "place_in_drawer": 7,
-    **{f"turn_{on_off}_{light}": 8 for on_off in ("on", "off") for light in ("lightbulb", "led")},
-    "push_into_drawer": 9,
-    "stack_block": 10,
-    "unstack_block": 11,
-}
+TASK_CATEGORIES: dict[str, int] = {name: spec.category for name, spec in TASK_SPECS.items()}
 
 
 @dataclass(frozen=True)
@@ -92,72 +74,107 @@ class Variant:
         return all(state[key] in allowed for key, allowed in self.condition.items())
 
 
-def _task_variants() -> dict[str, tuple[Variant, ...]]:
-    """CALVIN's preconditions and effects (multistep_sequences.py `tasks`)."""
-    free = {"grasped": (0,)}
-    holding = {"grasped": (1,)}
-    variants: dict[str, tuple[Variant, ...]] = {}
-    for block in BLOCK_KEYS:
-        color = block.removesuffix("_block")
-        on_table = Variant({block: ("table",), **free}, {block: "table"})
-        for direction in ("right", "left"):
-            variants[f"rotate_{color}_block_{direction}"] = (on_table,)
-            variants[f"push_{color}_block_{direction}"] = (on_table,)
-        lifted = {block: "grasped", "grasped": 1}
-        variants[f"lift_{color}_block_table"] = (Variant({block: ("table",), **free}, lifted),)
-        # A block in the cabinet can be lifted from the side the door leaves open.
-        variants[f"lift_{color}_block_slider"] = (
-            Variant({block: ("slider_left",), "slider": ("right",), **free}, lifted),
-            Variant({block: ("slider_right",), "slider": ("left",), **free}, lifted),
+# CALVIN's preconditions and effects (multistep_sequences.py `tasks`), one function per task family
+# (`protocol.task_specs`) returning the task's variants.
+_FREE = {"grasped": (0,)}
+_HOLDING = {"grasped": (1,)}
+_BLOCK_PAIRS = tuple(itertools.permutations(BLOCK_KEYS, 2))
+
+
+def _on_table_variants(color: str, direction: str) -> tuple[Variant, ...]:
+    block = f"{color}_block"
+    return (Variant({block: ("table",), **_FREE}, {block: "table"}),)
+
+
+def _slider_variants(direction: str) -> tuple[Variant, ...]:
+    start = "right" if direction == "left" else "left"
+    return (Variant({"slider": (start,), **_FREE}, {"slider": direction}),)
+
+
+def _drawer_variants(direction: str) -> tuple[Variant, ...]:
+    start, end = ("closed", "open") if direction == "open" else ("open", "closed")
+    return (Variant({"drawer": (start,), **_FREE}, {"drawer": end}),)
+
+
+def _lift_variants(color: str, surface: str) -> tuple[Variant, ...]:
+    block = f"{color}_block"
+    lifted = {block: "grasped", "grasped": 1}
+    if surface == "table":
+        return (Variant({block: ("table",), **_FREE}, lifted),)
+    if surface == "slider":  # a block in the cabinet can be lifted from the side the door leaves open
+        return (
+            Variant({block: ("slider_left",), "slider": ("right",), **_FREE}, lifted),
+            Variant({block: ("slider_right",), "slider": ("left",), **_FREE}, lifted),
         )
-        variants[f"lift_{color}_block_drawer"] = (Variant({block: ("drawer",), "drawer": ("open",), **free}, lifted),)
-    variants["move_slider_left"] = (Variant({"slider": ("right",), **free}, {"slider": "left"}),)
-    variants["move_slider_right"] = (Variant({"slider": ("left",), **free}, {"slider": "right"}),)
-    variants["open_drawer"] = (Variant({"drawer": ("closed",), **free}, {"drawer": "open"}),)
-    variants["close_drawer"] = (Variant({"drawer": ("open",), **free}, {"drawer": "closed"}),)
-    # CALVIN puts a block placed in the cabinet on the side named like the door's position.
-    variants["place_in_slider"] = tuple(
-        Variant({block: ("grasped",), "slider": (side,), **holding}, {block: f"slider_{side}", "grasped": 0})
+    return (Variant({block: ("drawer",), "drawer": ("open",), **_FREE}, lifted),)
+
+
+def _place_variants(surface: str) -> tuple[Variant, ...]:
+    if surface == "slider":  # CALVIN puts the block on the side named like the door's position
+        return tuple(
+            Variant({block: ("grasped",), "slider": (side,), **_HOLDING}, {block: f"slider_{side}", "grasped": 0})
+            for block in BLOCK_KEYS
+            for side in ("right", "left")
+        )
+    return tuple(
+        Variant({block: ("grasped",), "drawer": ("open",), **_HOLDING}, {block: "drawer", "grasped": 0})
         for block in BLOCK_KEYS
-        for side in ("right", "left")
     )
-    variants["place_in_drawer"] = tuple(
-        Variant({block: ("grasped",), "drawer": ("open",), **holding}, {block: "drawer", "grasped": 0})
-        for block in BLOCK_KEYS
-    )
-    pairs = list(itertools.permutations(BLOCK_KEYS, 2))
-    variants["stack_block"] = tuple(
+
+
+def _stack_variants() -> tuple[Variant, ...]:
+    return tuple(
         Variant(
-            {top: ("grasped",), bottom: ("table",), **holding},
+            {top: ("grasped",), bottom: ("table",), **_HOLDING},
             {top: "stacked_top", bottom: "stacked_bottom", "grasped": 0},
         )
-        for top, bottom in pairs
+        for top, bottom in _BLOCK_PAIRS
     )
-    variants["unstack_block"] = tuple(
-        Variant({top: ("stacked_top",), bottom: ("stacked_bottom",), **free}, {top: "table", bottom: "table"})
-        for top, bottom in pairs
+
+
+def _unstack_variants() -> tuple[Variant, ...]:
+    return tuple(
+        Variant({top: ("stacked_top",), bottom: ("stacked_bottom",), **_FREE}, {top: "table", bottom: "table"})
+        for top, bottom in _BLOCK_PAIRS
     )
-    for light in ("lightbulb", "led"):
-        variants[f"turn_on_{light}"] = (Variant({light: (0,), **free}, {light: 1}),)
-        variants[f"turn_off_{light}"] = (Variant({light: (1,), **free}, {light: 0}),)
+
+
+def _light_variants(light: str, on: bool) -> tuple[Variant, ...]:
+    return (Variant({light: (int(not on),), **_FREE}, {light: int(on)}),)
+
+
+def _push_into_drawer_variants() -> tuple[Variant, ...]:
     # Only the one block on the table, with the other two in the cabinet, can be pushed in.
     in_cabinet = ("slider_right", "slider_left")
-    variants["push_into_drawer"] = tuple(
+    return tuple(
         Variant(
             {
                 block: ("table",),
                 **{other: in_cabinet for other in BLOCK_KEYS if other != block},
                 "drawer": ("open",),
-                **free,
+                **_FREE,
             },
             {block: "drawer"},
         )
         for block in BLOCK_KEYS
     )
-    return {task: variants[task] for task in TASK_NAMES}
 
 
-TASK_VARIANTS = _task_variants()
+FAMILY_VARIANTS = {
+    "rotate_block": _on_table_variants,
+    "push_block": _on_table_variants,
+    "move_slider": _slider_variants,
+    "move_drawer": _drawer_variants,
+    "lift_block": _lift_variants,
+    "place_block": _place_variants,
+    "stack_block": _stack_variants,
+    "unstack_block": _unstack_variants,
+    "toggle_light": _light_variants,
+    "push_into_drawer": _push_into_drawer_variants,
+}
+TASK_VARIANTS: dict[str, tuple[Variant, ...]] = {
+    name: FAMILY_VARIANTS[spec.family](**spec.args) for name, spec in TASK_SPECS.items()
+}
 
 
 def _apply(state: dict, task: str) -> dict | None:

@@ -9,7 +9,7 @@ CALVIN does.
 
 from __future__ import annotations
 
-from gym_calvin.protocol.tasks import TASK_NAMES, check_task_name
+from gym_calvin.protocol.task_specs import TASK_NAMES, check_task_name
 from gym_calvin.sim.state import BLOCK_COLORS
 
 # Tasks whose evaluation sentence names a block colour, as templates over {color}.

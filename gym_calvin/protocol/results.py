@@ -24,7 +24,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from gym_calvin.protocol.chains import CHAIN_LENGTH, chain_index, get_sequences
-from gym_calvin.protocol.tasks import TASK_NAMES
+from gym_calvin.protocol.task_specs import TASK_NAMES
 
 # lerobot-eval groups eval_info.json's per_task entries by the env config's suite names.
 CHAIN_SUITE = "calvin"

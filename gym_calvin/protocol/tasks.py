@@ -1,4 +1,4 @@
-"""CALVIN's 34 task oracles.
+"""CALVIN's 34 task oracles, one function per task family (`protocol.task_specs`).
 
 A task is done when the scene changed in a defining way between the start of the subtask and now.
 Every oracle is a pure function of two `SceneState` snapshots; the thresholds are CALVIN's
@@ -20,28 +20,8 @@ from functools import partial
 
 import numpy as np
 
-from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DESK, DRAWER, ROBOT, SHELF, SceneState
-
-# The order is CALVIN's (calvin_models/calvin_agent/evaluation/multistep_sequences.py `tasks`);
-# the chain generator draws task indices into this tuple, so the order is part of the benchmark.
-TASK_NAMES: tuple[str, ...] = (
-    *(f"rotate_{c}_block_{d}" for c in BLOCK_COLORS for d in ("right", "left")),
-    *(f"push_{c}_block_{d}" for c in BLOCK_COLORS for d in ("right", "left")),
-    "move_slider_left",
-    "move_slider_right",
-    "open_drawer",
-    "close_drawer",
-    *(f"lift_{c}_block_{s}" for c in BLOCK_COLORS for s in ("table", "slider", "drawer")),
-    "place_in_slider",
-    "place_in_drawer",
-    "stack_block",
-    "unstack_block",
-    "turn_on_lightbulb",
-    "turn_off_lightbulb",
-    "turn_on_led",
-    "turn_off_led",
-    "push_into_drawer",
-)
+from gym_calvin.protocol.task_specs import TASK_SPECS, check_task_name
+from gym_calvin.sim.state import BLOCK_PARTS, DESK, DRAWER, ROBOT, SHELF, SceneState
 
 # Thresholds from calvin_env conf/tasks/new_playtable_tasks.yaml and the defaults in
 # calvin_env/envs/tasks.py.
@@ -57,6 +37,8 @@ STACK_MAX_VEL = 1.0  # stack_objects / unstack_objects max_vel, m/s
 
 # Which contact part a block rests on for lift_{color}_block_{surface}.
 LIFT_SURFACES = {"table": DESK, "slider": SHELF, "drawer": DRAWER}
+# Which contact part place_in_{surface} puts the held block on.
+PLACE_SURFACES = {"slider": SHELF, "drawer": DRAWER}
 
 TaskOracle = Callable[[SceneState, SceneState], bool]
 
@@ -80,7 +62,7 @@ def relative_rotation_deg(start_euler: np.ndarray, now_euler: np.ndarray) -> np.
     return np.degrees([x, y, z])
 
 
-def rotate_block(color: str, direction: str, start: SceneState, now: SceneState) -> bool:
+def rotate_block(start: SceneState, now: SceneState, *, color: str, direction: str) -> bool:
     """Turned about z by 60-180 deg (left = counter-clockwise), barely tilted or moved, and resting
     on something other than the robot at the end."""
     block_start, block_now = start.blocks[color], now.blocks[color]
@@ -96,7 +78,7 @@ def rotate_block(color: str, direction: str, start: SceneState, now: SceneState)
     return turned and abs(x) < ROTATE_TILT_MAX_DEG and abs(y) < ROTATE_TILT_MAX_DEG
 
 
-def push_block(color: str, direction: str, start: SceneState, now: SceneState) -> bool:
+def push_block(start: SceneState, now: SceneState, *, color: str, direction: str) -> bool:
     """Moved more than 0.1 m along world x (right = +x) while keeping its supports: it touches
     something besides the robot at both ends and everything it touched at the start."""
     block_start, block_now = start.blocks[color], now.blocks[color]
@@ -108,13 +90,23 @@ def push_block(color: str, direction: str, start: SceneState, now: SceneState) -
     return dx > PUSH_MIN_DX if direction == "right" else dx < -PUSH_MIN_DX
 
 
-def move_joint(joint: str, min_change: float, start: SceneState, now: SceneState) -> bool:
+def _joint_moved(joint: str, min_change: float, start: SceneState, now: SceneState) -> bool:
     """The joint moved by more than `min_change` (a signed threshold)."""
     change = getattr(now, joint) - getattr(start, joint)
     return change > min_change if min_change > 0 else change < min_change
 
 
-def lift_block(color: str, surface: str, start: SceneState, now: SceneState) -> bool:
+def move_slider(start: SceneState, now: SceneState, *, direction: str) -> bool:
+    """The sliding door moved by more than 0.15 m to the left (+q) or right."""
+    return _joint_moved("slider", SLIDER_MIN_MOVE if direction == "left" else -SLIDER_MIN_MOVE, start, now)
+
+
+def move_drawer(start: SceneState, now: SceneState, *, direction: str) -> bool:
+    """The drawer opened (+q) or closed by more than 0.12 m."""
+    return _joint_moved("drawer", DRAWER_MIN_MOVE if direction == "open" else -DRAWER_MIN_MOVE, start, now)
+
+
+def lift_block(start: SceneState, now: SceneState, *, color: str, surface: str) -> bool:
     """Rested on `surface` at the start, is now held up by the robot alone and is higher."""
     block_start, block_now = start.blocks[color], now.blocks[color]
     return (
@@ -133,8 +125,10 @@ def held_block(state: SceneState) -> str | None:
     return touched[0]
 
 
-def place_block(destination: str, start: SceneState, now: SceneState) -> bool:
-    """The block the robot held alone at the start is released and touches `destination`."""
+def place_block(start: SceneState, now: SceneState, *, surface: str) -> bool:
+    """The block the robot held alone at the start is released and touches the shelf ("slider")
+    or the drawer."""
+    destination = PLACE_SURFACES[surface]
     color = held_block(start)
     if color is None:
         return False
@@ -182,41 +176,26 @@ def unstack_block(start: SceneState, now: SceneState) -> bool:
     return False
 
 
-def toggle_light(light: str, turn_on: bool, start: SceneState, now: SceneState) -> bool:
+def toggle_light(start: SceneState, now: SceneState, *, light: str, on: bool) -> bool:
     """The light's logical state went off -> on (or on -> off)."""
-    return getattr(start, light) == int(not turn_on) and getattr(now, light) == int(turn_on)
+    return getattr(start, light) == int(not on) and getattr(now, light) == int(on)
 
 
-def _oracles() -> dict[str, TaskOracle]:
-    oracles: dict[str, TaskOracle] = {}
-    for color in BLOCK_COLORS:
-        for direction in ("right", "left"):
-            oracles[f"rotate_{color}_block_{direction}"] = partial(rotate_block, color, direction)
-            oracles[f"push_{color}_block_{direction}"] = partial(push_block, color, direction)
-        for surface in LIFT_SURFACES:
-            oracles[f"lift_{color}_block_{surface}"] = partial(lift_block, color, surface)
-    oracles["move_slider_left"] = partial(move_joint, "slider", SLIDER_MIN_MOVE)
-    oracles["move_slider_right"] = partial(move_joint, "slider", -SLIDER_MIN_MOVE)
-    oracles["open_drawer"] = partial(move_joint, "drawer", DRAWER_MIN_MOVE)
-    oracles["close_drawer"] = partial(move_joint, "drawer", -DRAWER_MIN_MOVE)
-    oracles["place_in_slider"] = partial(place_block, SHELF)
-    oracles["place_in_drawer"] = partial(place_block, DRAWER)
-    oracles["push_into_drawer"] = push_into_drawer
-    oracles["stack_block"] = stack_block
-    oracles["unstack_block"] = unstack_block
-    for light in ("lightbulb", "led"):
-        oracles[f"turn_on_{light}"] = partial(toggle_light, light, True)
-        oracles[f"turn_off_{light}"] = partial(toggle_light, light, False)
-    assert set(oracles) == set(TASK_NAMES)
-    return oracles
-
-
-TASK_ORACLES: dict[str, TaskOracle] = _oracles()
-
-
-def check_task_name(task: str) -> None:
-    if task not in TASK_ORACLES:
-        raise ValueError(f"unknown CALVIN task {task!r}; valid tasks: {', '.join(TASK_NAMES)}")
+FAMILY_ORACLES: dict[str, Callable[..., bool]] = {
+    "rotate_block": rotate_block,
+    "push_block": push_block,
+    "move_slider": move_slider,
+    "move_drawer": move_drawer,
+    "lift_block": lift_block,
+    "place_block": place_block,
+    "stack_block": stack_block,
+    "unstack_block": unstack_block,
+    "toggle_light": toggle_light,
+    "push_into_drawer": push_into_drawer,
+}
+TASK_ORACLES: dict[str, TaskOracle] = {
+    name: partial(FAMILY_ORACLES[spec.family], **spec.args) for name, spec in TASK_SPECS.items()
+}
 
 
 def is_task_done(task: str, start: SceneState, now: SceneState) -> bool:
