@@ -18,7 +18,7 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 from .goals import GOAL_SAMPLINGS
 
-# Paper and code alike (mdt.md): dropout on attention 0.3, residual 0.1, MLP 0.05.
+# Paper and code alike (docs/mdt.md): dropout on attention 0.3, residual 0.1, MLP 0.05.
 _PUBLISHED_DROPOUTS = dict(attn_dropout=0.3, resid_dropout=0.1, mlp_dropout=0.05)
 # Values of the preset-controlled fields for each published variant.
 _PAPER = dict(
@@ -60,12 +60,12 @@ _CPU = dict(
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
     alignment_projection_dim=128,
-    # Ours, measured (RESULTS.md): the published dropouts, meant for ~86M parameters and ~20M
-    # samples, make this 1.75M model underfit in an hour of CPU training.
+    # Ours: the published dropouts are meant for ~86M parameters and ~20M samples; this 1.75M model
+    # underfits with them in an hour of CPU training (RESULTS.md).
     attn_dropout=0.0,
     resid_dropout=0.0,
     mlp_dropout=0.0,
-    # Ours, measured: after 1,250 steps x 64 on 60k frames of play, loss 0.44 at 1e-3 against 0.59 at 1e-4.
+    # Ours: ten times the published rate, for a small model trained briefly (RESULTS.md).
     optimizer_lr=1e-3,
 )
 PRESETS: dict[str, dict[str, object]] = {
@@ -115,7 +115,7 @@ class MDTConfig(PreTrainedConfig):
 
     preset: str = "paper_d"
 
-    # Inputs / outputs. mdt.md: one frame per camera (no history), a chunk of 10 actions,
+    # Inputs / outputs. docs/mdt.md: one frame per camera (no history), a chunk of 10 actions,
     # replanned every 10 steps.
     n_obs_steps: int = 1
     chunk_size: int = 10
@@ -123,7 +123,7 @@ class MDTConfig(PreTrainedConfig):
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
-            # Images are standardised inside the encoders (CLIP mean/std, mdt.md).
+            # Images are standardised inside the encoders (CLIP mean/std, docs/mdt.md).
             "VISUAL": NormalizationMode.IDENTITY,
             "STATE": NormalizationMode.MEAN_STD,
             "ENV": NormalizationMode.MEAN_STD,
@@ -149,24 +149,24 @@ class MDTConfig(PreTrainedConfig):
     sigma_embedding_mult: int | None = None  # hidden width of the sigma MLP, in units of hidden_dim
     # The code reuses a causal mask in cross-attention (action token i sees encoder tokens 0..i).
     causal_cross_attention: bool = False
-    attn_dropout: float | None = None  # preset; published 0.3 (mdt.md)
+    attn_dropout: float | None = None  # preset; published 0.3 (docs/mdt.md)
     resid_dropout: float | None = None  # preset; published 0.1
     mlp_dropout: float | None = None  # preset; published 0.05
-    embed_dropout: float = 0.0  # mdt.md ("input 0")
+    embed_dropout: float = 0.0  # docs/mdt.md ("input 0")
 
     # Observation encoders.
     vision_encoder: str | None = None
-    static_image_size: int = 224  # mdt.md: CALVIN's 200x200 static image resized to 224
-    gripper_image_size: int = 84  # mdt.md
-    static_shift_pad: int = 10  # mdt.md: random-shift augmentation padding, static camera
-    gripper_shift_pad: int = 4  # mdt.md: gripper camera
-    resnet_group_size: int = 16  # mdt.md: GroupNorm with C/16 groups
+    static_image_size: int = 224  # docs/mdt.md: CALVIN's 200x200 static image resized to 224
+    gripper_image_size: int = 84  # docs/mdt.md
+    static_shift_pad: int = 10  # docs/mdt.md: random-shift augmentation padding, static camera
+    gripper_shift_pad: int = 4  # docs/mdt.md: gripper camera
+    resnet_group_size: int = 16  # docs/mdt.md: GroupNorm with C/16 groups
     voltron_path: str | None = None  # local Voltron v-cond checkpoint as a timm ViT-S/16 state dict
-    voltron_dim: int = 384  # mdt.md: Voltron v-cond ViT-S width
-    voltron_n_latents: int = 3  # mdt.md: tokens per camera after resampling
+    voltron_dim: int = 384  # docs/mdt.md: Voltron v-cond ViT-S width
+    voltron_n_latents: int = 3  # docs/mdt.md: tokens per camera after resampling
     clip_vision_model: str = "ViT-B-16"  # CLIP image encoder for vision_encoder="clip"
 
-    # Goal encoders. Frozen CLIP for language and goal images (mdt.md: text ViT-B/32, image ViT-B/16).
+    # Goal encoders. Frozen CLIP for language and goal images (docs/mdt.md: text ViT-B/32, image ViT-B/16).
     language_encoder: str | None = None
     goal_image_encoder: str | None = None
     goal_projection: str | None = None  # "linear" (paper sizes) or "mlp" (code: 512 -> 2d -> d)
@@ -179,7 +179,7 @@ class MDTConfig(PreTrainedConfig):
     sentence_encoder_path: str | None = None
     max_text_tokens: int = 77  # CLIP's context length
 
-    # EDM diffusion (mdt.md, Karras et al. 2022).
+    # EDM diffusion (docs/mdt.md, Karras et al. 2022).
     sigma_data: float = 0.5
     sigma_min: float = 1e-3  # sampling; the code evaluates ABCD checkpoints with 1.0
     sigma_max: float = 80.0
@@ -193,19 +193,19 @@ class MDTConfig(PreTrainedConfig):
     karras_rho: float = 7.0
     ancestral_eta: float = 1.0
 
-    # EMA of the weights (mdt.md: decay 1 - (1 + step)^(-2/3), capped at 0.9999).
+    # EMA of the weights (docs/mdt.md: decay 1 - (1 + step)^(-2/3), capped at 0.9999).
     use_ema: bool = True
     ema_power: float = 2.0 / 3.0
     ema_max_decay: float = 0.9999
 
-    # Latent goal alignment (mdt.md): symmetric InfoNCE between the goal-aware token under the
+    # Latent goal alignment (docs/mdt.md): symmetric InfoNCE between the goal-aware token under the
     # language goal and under the image goal, lambda = 1, temperature initialised at 1/0.07.
     use_goal_alignment: bool = True
     alignment_weight: float = 1.0
     alignment_init_logit_scale: float = math.log(1 / 0.07)
     alignment_projection_dim: int | None = None  # width of the InfoNCE projection head (preset)
 
-    # Goals from play (mdt.md, the code's rule): a future frame of the same episode at offset
+    # Goals from play (docs/mdt.md, the code's rule): a future frame of the same episode at offset
     # goal_action_offset + w, w = 1 + Geometric(p) restricted to [goal_min_window, goal_max_window].
     # "uniform" in the window and "key_states" (gripper changes and stops) are the paper's ablations.
     goal_sampling: str = "geometric"
@@ -220,7 +220,7 @@ class MDTConfig(PreTrainedConfig):
     # code's 50/50 language/image sub-batches at any label density.
     language_loss_weight: float = 1.0
 
-    # Optimiser (mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer
+    # Optimiser (docs/mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer
     # in the paper, 0.05 in the code, 1e-6 for the rest; warm-up then cosine). lr: preset.
     optimizer_lr: float | None = None
     optimizer_betas: tuple[float, float] = (0.9, 0.9)
@@ -228,7 +228,7 @@ class MDTConfig(PreTrainedConfig):
     transformer_weight_decay: float | None = None
     other_weight_decay: float = 1e-6
     scheduler_warmup_steps: int = 1000
-    scheduler_decay_steps: int = 20_000  # mdt.md: D, 20 epochs of 1k steps
+    scheduler_decay_steps: int = 20_000  # docs/mdt.md: D, 20 epochs of 1k steps
     scheduler_decay_lr: float = 1e-6
 
     compile_model: bool = False  # torch.compile the transformer (no trainer flag exists for it)

@@ -13,7 +13,7 @@ from torch import Tensor
 
 Denoiser = Callable[[Tensor, Tensor], Tensor]
 
-SIGMA_DATA = 0.5  # MDT paper and code: sigma_data = 0.5 (mdt.md, Diffusion)
+SIGMA_DATA = 0.5  # MDT paper and code: sigma_data = 0.5 (docs/mdt.md, Diffusion)
 TRAIN_NOISE_LOC = math.log(0.5)  # MDT code: log-logistic training noise, loc = ln 0.5
 TRAIN_NOISE_SCALE = 0.5  # MDT code: log-logistic scale 0.5
 TRAIN_SIGMA_MIN = 1e-3  # MDT code: training noise truncated to [0.001, 80]

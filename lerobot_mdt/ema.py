@@ -7,7 +7,7 @@ from torch import nn
 
 
 def ema_decay(step: int, power: float = 2.0 / 3.0, max_decay: float = 0.9999) -> float:
-    """1 - (1 + step)^(-power), capped at max_decay (mdt.md): small early, so the average tracks."""
+    """1 - (1 + step)^(-power), capped at max_decay (docs/mdt.md): small early, so the average tracks."""
     return min(1.0 - (1.0 + step) ** -power, max_decay)
 
 

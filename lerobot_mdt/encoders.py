@@ -16,7 +16,7 @@ import torch.nn.functional as F
 import torchvision
 from torch import Tensor, nn
 
-# CLIP's image standardisation (open_clip OPENAI_DATASET_MEAN/STD); mdt.md applies it to all cameras.
+# CLIP's image standardisation (open_clip OPENAI_DATASET_MEAN/STD); docs/mdt.md applies it to all cameras.
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 RESNET18_FEATURE_DIM = 512  # width of ResNet-18's last stage
@@ -58,7 +58,7 @@ def random_shift(images: Tensor, pad: int) -> Tensor:
 
 
 class ResNetImageEncoder(nn.Module):
-    """ResNet-18 trained from scratch with BatchNorm replaced by GroupNorm (C/16 groups, mdt.md),
+    """ResNet-18 trained from scratch with BatchNorm replaced by GroupNorm (C/16 groups, docs/mdt.md),
     global average pooling and a Linear 512 -> dim: one token per image."""
 
     def __init__(self, dim: int, group_size: int = 16):

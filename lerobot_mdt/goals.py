@@ -23,8 +23,8 @@ from tqdm import tqdm
 GOAL_SAMPLINGS = ("geometric", "uniform", "key_states")
 CACHE_DIR = ".mdt_goal_cache"  # inside the dataset root; never part of a checkpoint
 KEY_STATE_STOP_SPEED = 1e-3  # m per frame (3 cm/s at 30 Hz): below it the tool counts as stopped (ours)
-TCP_XYZ = slice(0, 3)  # tool position in robot_obs / observation.state (calvin.md)
-GRIPPER_ACTION = 14  # last gripper command in robot_obs (calvin.md)
+TCP_XYZ = slice(0, 3)  # tool position in robot_obs / observation.state (docs/calvin.md)
+GRIPPER_ACTION = 14  # last gripper command in robot_obs (docs/calvin.md)
 
 
 def goal_offsets(
@@ -36,7 +36,7 @@ def goal_offsets(
     action_offset: int = 10,
     generator: torch.Generator | None = None,
 ) -> Tensor:
-    """Frames from a sample to its goal (mdt.md, the code's rule): action_offset + w with
+    """Frames from a sample to its goal (docs/mdt.md, the code's rule): action_offset + w with
     w = 1 + Geometric(p) (trials to the first success, so w >= 2) restricted to [min_window, max_window].
 
     The restriction is drawn exactly by inverse CDF, which has the same law as rejection sampling.

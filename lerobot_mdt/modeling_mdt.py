@@ -343,7 +343,7 @@ class MDTPolicy(PreTrainedPolicy):
         self.ema_updates += 1
 
     def acting_model(self) -> MDTModel:
-        """The EMA weights in eval mode (mdt.md: evaluation uses EMA), the live weights otherwise."""
+        """The EMA weights in eval mode (docs/mdt.md: evaluation uses EMA), the live weights otherwise."""
         if self.ema_model is not None and not self.training:
             return self.ema_model
         return self.model

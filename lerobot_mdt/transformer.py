@@ -248,7 +248,7 @@ class SinusoidalEmbedding(nn.Module):
 class SigmaEmbedding(nn.Module):
     """Noise-level embedding from c_noise (B,): sinusoidal(dim) -> Linear(dim, m dim) -> Mish -> Linear(m dim, dim).
 
-    m = hidden_mult: 2 in the MDT code (mdt.md); the paper-sized presets use 1.
+    m = hidden_mult: 2 in the MDT code (docs/mdt.md); the paper-sized presets use 1.
     """
 
     def __init__(self, dim: int, hidden_mult: int = 2):

@@ -16,7 +16,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 
 from lerobot_mdt.train_in_memory import InMemoryStateDataset
 
-CHUNK_SIZE = 10  # MDT's action chunk (mdt.md)
+CHUNK_SIZE = 10  # MDT's action chunk (docs/mdt.md)
 
 
 def batches_per_second(dataset, batch_size: int, batches: int, seed: int = 0) -> float:

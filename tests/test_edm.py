@@ -133,7 +133,7 @@ def test_truncated_log_logistic_matches_analytic_cdf(bounds):
 def test_truncated_log_logistic_quantiles_match_mdt():
     samples = edm.sample_truncated_log_logistic((100_000,), generator=torch.Generator().manual_seed(1))
     q05, q95 = torch.quantile(samples, torch.tensor([0.05, 0.95])).tolist()
-    # analytic quantiles exp(loc + scale logit(q)); mdt.md quotes about 0.11 and 2.18
+    # analytic quantiles exp(loc + scale logit(q)); docs/mdt.md quotes about 0.11 and 2.18
     assert q05 == pytest.approx(0.5 * math.exp(0.5 * math.log(0.05 / 0.95)), rel=0.02)
     assert q95 == pytest.approx(0.5 * math.exp(0.5 * math.log(0.95 / 0.05)), rel=0.02)
     assert q05 == pytest.approx(0.11, abs=0.01) and q95 == pytest.approx(2.18, abs=0.03)

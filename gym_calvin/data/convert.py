@@ -45,7 +45,7 @@ LANG_ANNOTATIONS = Path("lang_annotations") / "auto_lang_ann.npy"
 SCENE_INFO_KEY = re.compile(r"calvin_scene_([A-Z])")  # keys like "calvin_scene_A"
 SPLIT_WITHOUT_SCENE_INFO = "D"  # CALVIN's validation splits are recorded in env D only
 
-# The npz key of each feature and the shape CALVIN stores it with (calvin.md, dataset layout).
+# The npz key of each feature and the shape CALVIN stores it with (docs/calvin.md, dataset layout).
 FEATURE_SOURCES = {
     STATE: ("robot_obs", (15,)),
     ENVIRONMENT_STATE: ("scene_obs", (24,)),

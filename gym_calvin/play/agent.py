@@ -104,8 +104,7 @@ WRIST_YAW_CENTER = 0.947
 PUSH_DISTANCE = (0.13, 0.16)
 ROTATE_ANGLE = (np.radians(72), np.radians(105))
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
-# Table blocks right of this x are out of the arm's reach for pushes: the fingers cannot get behind
-# them (push_red_block_left from x = 0.34 / 0.37 / 0.40 succeeded 7 / 2 / 0 times of 8, measured).
+# Table blocks right of this x are out of the arm's reach for pushes: the fingers cannot get behind them.
 REACH_X = 0.345
 PUSH_CLEARANCE = 0.01  # pushed blocks stop this far short of another block or the button
 PUSH_MIN_ROOM = 0.11  # a push needs this much room: CALVIN's 0.1 m and a margin
@@ -121,8 +120,8 @@ FINGER_HALF_WIDTH = 0.015
 JOINT_END_MARGIN = 0.005
 JOINT_MARGIN = 0.01
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
-# How far the env's IK target may lead the measured tool (per axis). Free moves lead by under
-# 0.02 m and 0.035 rad in 90% of steps (measured); a blocked hand used to wind up by over 1 m.
+# How far the env's IK target may lead the measured tool (per axis): well above what free moves
+# need, small enough that a blocked hand cannot wind the target away (`bounded_step`).
 MAX_TARGET_LEAD = 0.03  # m
 MAX_TARGET_TURN_LEAD = 0.2  # rad
 
