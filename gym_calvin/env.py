@@ -25,7 +25,7 @@ import numpy as np
 import pybullet
 from gymnasium import spaces
 
-from gym_calvin.protocol import chains as sequences
+from gym_calvin.protocol import chains
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
@@ -255,20 +255,20 @@ class CalvinEnv(gym.Env):
         options = options or {}
         symbolic = None
         if self.task == LONG_HORIZON:
-            chains = sequences.get_sequences()
+            sequences = chains.get_sequences()
             index = options.get("chain_index")
             if index is None:
-                index = chain_index(seed) if seed is not None else int(self.np_random.integers(len(chains)))
-            elif not 0 <= int(index) < len(chains):
-                raise ValueError(f"chain_index must be in [0, {len(chains)}), got {index}")
+                index = chain_index(seed) if seed is not None else int(self.np_random.integers(len(sequences)))
+            elif not 0 <= int(index) < len(sequences):
+                raise ValueError(f"chain_index must be in [0, {len(sequences)}), got {index}")
             self._chain_index = int(index)
-            symbolic, self._subtasks = chains[self._chain_index]
+            symbolic, self._subtasks = sequences[self._chain_index]
         elif "scene_obs" not in options:
-            symbolic = sequences.sample_task_initial_state(self.task, self.np_random)
+            symbolic = chains.sample_task_initial_state(self.task, self.np_random)
 
         scene_obs = options.get("scene_obs")
         if scene_obs is None:
-            scene_obs = sequences.initial_scene_obs(symbolic, self.scene, self.np_random)
+            scene_obs = chains.initial_scene_obs(symbolic, self.scene, self.np_random)
         # Contacts cached from the last episode would warm-start the solver and break determinism.
         self._scene.park_blocks()
         self._robot.reset()
@@ -288,7 +288,7 @@ class CalvinEnv(gym.Env):
             if robot_obs.shape != (ROBOT_OBS_DIM,) or not np.all(np.isfinite(robot_obs)):
                 raise ValueError(f"robot_obs must be {ROBOT_OBS_DIM} finite values, got {robot_obs!r}")
             self._robot.reset(robot_obs[7:14], gripper_opening=robot_obs[6], gripper_action=robot_obs[14])
-        elif symbolic is not None and sequences.grasped_block(symbolic) is not None:
+        elif symbolic is not None and chains.grasped_block(symbolic) is not None:
             # initial_scene_obs put the grasped block at the neutral tool pose: close on it.
             self._robot.reset(gripper_opening=GRASPED_BLOCK_OPENING, gripper_action=-1)
         else:

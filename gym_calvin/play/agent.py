@@ -36,7 +36,7 @@ from gym_calvin.data.dataset import (
     LanguageWindow,
 )
 from gym_calvin.env import CalvinEnv
-from gym_calvin.protocol import chains as sequences
+from gym_calvin.protocol import chains
 from gym_calvin.protocol.chains import (
     STATE_VALUES,
     initial_scene_obs,
@@ -266,7 +266,7 @@ class PlayAgent:
 
     def _held_color(self) -> str | None:
         state = self.env.scene_state()
-        held = [c for c in BLOCK_COLORS if sequences.block_place(state, c, self.env.scene) == "grasped"]
+        held = [c for c in BLOCK_COLORS if chains.block_place(state, c, self.env.scene) == "grasped"]
         return held[0] if held else None
 
     # --- motion primitives --------------------------------------------------------------------
@@ -782,7 +782,7 @@ class PlayAgent:
         if color is None:
             return
         state = self.env.scene_state()
-        bottoms = [c for c in BLOCK_COLORS if c != color and sequences.block_place(state, c, self.env.scene) == "table"]
+        bottoms = [c for c in BLOCK_COLORS if c != color and chains.block_place(state, c, self.env.scene) == "table"]
         if not bottoms:
             return
         bottom = state.blocks[bottoms[int(self.rng.integers(len(bottoms)))]]
@@ -813,7 +813,7 @@ class PlayAgent:
         for color in BLOCK_COLORS:
             block = state.blocks[color]
             if (
-                sequences.block_place(state, color, self.env.scene) == "stacked_top"
+                chains.block_place(state, color, self.env.scene) == "stacked_top"
                 and block.contacts <= set(BLOCK_PARTS)
                 and block.pos[0] <= REACH_X
                 and block.pos[1] < assets.DOOR_Y[0] - STACK_CABINET_CLEARANCE
@@ -936,7 +936,7 @@ def perform(
 
 def success_rates(tasks=TASK_NAMES, trials: int = 20, scene: str = "D", seed: int = 0) -> dict[str, float]:
     """Each task's success rate under its oracle from `trials` random start states in which it
-    applies (`sequences.sample_task_initial_state`, drawn by the env's reset)."""
+    applies (`chains.sample_task_initial_state`, drawn by the env's reset)."""
     rates = {}
     for t, task in enumerate(tqdm(tasks, desc="tasks")):
         env = CalvinEnv(scene=scene, task=task, obs_type="state")
