@@ -488,7 +488,15 @@ class MDTPolicy(PreTrainedPolicy):
         for key in self.state_keys:
             if key not in batch:
                 raise ValueError(f"the batch lacks the state feature {key!r} that this MDT policy uses")
-            states[module_name(key)] = batch[key].flatten(1) if batch[key].ndim > 2 else batch[key]
+            state = batch[key].flatten(1) if batch[key].ndim > 2 else batch[key]
+            expected = self.config.input_features[key].shape[0]
+            if state.shape[-1] != expected:
+                raise ValueError(
+                    f"{key!r} has {state.shape[-1]} values per sample; this MDT policy was built for {expected}"
+                )
+            if not torch.isfinite(state).all():
+                raise ValueError(f"{key!r} contains NaN or inf values")
+            states[module_name(key)] = state
         return cameras, states
 
     def _checked_image(self, batch: dict[str, Tensor], key: str) -> Tensor:

@@ -213,6 +213,21 @@ def test_missing_camera_wrong_size_and_nan_actions_are_named():
         policy.forward(batch)
 
 
+def test_nan_and_wrong_sized_states_are_named_in_training_and_acting():
+    policy, pre, _ = tiny_policy("cpu")
+    batch = pre(raw_batch(policy.config))
+    batch["observation.state"][1, 3] = float("nan")
+    with pytest.raises(ValueError, match="'observation.state' contains NaN"):
+        policy.forward(batch)
+    policy.eval()
+    with pytest.raises(ValueError, match="'observation.state' contains NaN"):
+        policy.select_action(batch)
+    batch = pre(raw_batch(policy.config))
+    batch["observation.environment_state"] = batch["observation.environment_state"][:, :20]
+    with pytest.raises(ValueError, match="'observation.environment_state' has 20 values per sample.*built for 24"):
+        policy.predict_action_chunk(batch)
+
+
 def test_config_without_the_camera_it_names_is_refused():
     with pytest.raises(ValueError, match="observation.images.wrist"):
         MDTPolicy(tiny_config("code_mdt", camera_keys=["observation.images.wrist"]))
