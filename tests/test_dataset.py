@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import datasets
 import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
@@ -314,3 +315,9 @@ def test_task_indices_do_not_depend_on_the_hash_seed(tmp_path):
         tables.append(LeRobotDataset(REPO_ID, root=root).meta.tasks)
     assert tables[0].equals(tables[1])
     assert list(tables[0].index) == [f"sentence {i}" for i in range(0, 40, 5)]
+
+
+def test_writing_shows_no_datasets_progress_bars_and_leaves_them_as_they_were(tmp_path, capfd):
+    write_one_episode(tmp_path / "play", length=12)
+    assert "Map" not in capfd.readouterr().err
+    assert datasets.is_progress_bar_enabled()

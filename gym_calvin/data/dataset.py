@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import datasets
 import numpy as np
 import pandas as pd
 from lerobot.configs import RGBEncoderConfig
@@ -120,6 +121,18 @@ class LanguageWindow:
     end: int
     task_name: str
     sentence: str
+
+
+@contextlib.contextmanager
+def _datasets_progress_bars_off():
+    """Silence the `datasets` library's per-episode "Map" bars, which would interleave with ours."""
+    enabled = datasets.is_progress_bar_enabled()
+    datasets.disable_progress_bars()
+    try:
+        yield
+    finally:
+        if enabled:
+            datasets.enable_progress_bars()
 
 
 def frame_tasks(num_frames: int, windows: Sequence[LanguageWindow]) -> list[str]:
@@ -252,7 +265,8 @@ class PlayDatasetWriter:
         first_index = self.num_frames
         # Sequential encoding: LeRobot's parallel path forks a process pool from this (threaded)
         # process per episode, which risks deadlocks in long conversions for little gain here.
-        dataset.save_episode(parallel_encoding=False)
+        with _datasets_progress_bars_off():
+            dataset.save_episode(parallel_encoding=False)
         for window in sorted(windows, key=lambda w: (w.start, w.end)):
             self._windows.append(
                 {
