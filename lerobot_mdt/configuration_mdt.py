@@ -238,6 +238,12 @@ class MDTConfig(PreTrainedConfig):
         super().__post_init__()
         self.apply_preset()
         self._validate()
+        if self.repo_id and not self.push_to_hub:
+            logging.warning(
+                "MDTConfig: repo_id %r is set but push_to_hub is False, so the trained policy will not be "
+                "pushed; pass --policy.push_to_hub=true to push it",
+                self.repo_id,
+            )
 
     def apply_preset(self) -> None:
         """Fill every preset-controlled field left at None with the preset's value."""
