@@ -45,45 +45,39 @@ def run(env, action, steps):
 
 
 @pytest.mark.parametrize("scene", assets.SCENES)
-def test_scene_layout_joint_limits_block_sizes_and_desk_height(scene):
-    env = CalvinEnv(scene=scene, task="open_drawer", obs_type="state")
-    try:
-        layout = assets.get_layout(scene)
-        np.testing.assert_allclose(env.tabletop.joint_upper_limits(), [layout.slide_upper, 0.22, 0.02, 0.088])
-        p = env.physics
-        for color in BLOCK_COLORS:
-            lo, hi = p.getAABB(env.tabletop.block_uids[color])
-            expected = assets.BLOCK_SIZES[layout.block_sizes[color]]
-            np.testing.assert_allclose(np.subtract(hi, lo), expected, atol=0.005)  # AABB adds a small margin
-            assert p.getDynamicsInfo(env.tabletop.block_uids[color], -1)[0] == pytest.approx(1.0)
-        # Blocks dropped onto the desk top and the shelf come to rest at CALVIN's heights.
-        env.reset(options={"scene_obs": table_scene_obs(scene) + np.r_[np.zeros(6), np.tile([0, 0, 0.01, 0, 0, 0], 3)]})
-        run(env, STILL, 20)
-        state = env.scene_state()
-        for color, (height, support) in {"red": (0.46, DESK), "blue": (0.46, DESK), "pink": (0.461, SHELF)}.items():
-            assert state.blocks[color].pos[2] == pytest.approx(height, abs=0.002)
-            assert state.blocks[color].contacts == {support}
-    finally:
-        env.close()
+def test_scene_layout_joint_limits_block_sizes_and_desk_height(scene, closing):
+    env = closing(CalvinEnv(scene=scene, task="open_drawer", obs_type="state"))
+    layout = assets.get_layout(scene)
+    np.testing.assert_allclose(env.tabletop.joint_upper_limits(), [layout.slide_upper, 0.22, 0.02, 0.088])
+    p = env.physics
+    for color in BLOCK_COLORS:
+        lo, hi = p.getAABB(env.tabletop.block_uids[color])
+        expected = assets.BLOCK_SIZES[layout.block_sizes[color]]
+        np.testing.assert_allclose(np.subtract(hi, lo), expected, atol=0.005)  # AABB adds a small margin
+        assert p.getDynamicsInfo(env.tabletop.block_uids[color], -1)[0] == pytest.approx(1.0)
+    # Blocks dropped onto the desk top and the shelf come to rest at CALVIN's heights.
+    env.reset(options={"scene_obs": table_scene_obs(scene) + np.r_[np.zeros(6), np.tile([0, 0, 0.01, 0, 0, 0], 3)]})
+    run(env, STILL, 20)
+    state = env.scene_state()
+    for color, (height, support) in {"red": (0.46, DESK), "blue": (0.46, DESK), "pink": (0.461, SHELF)}.items():
+        assert state.blocks[color].pos[2] == pytest.approx(height, abs=0.002)
+        assert state.blocks[color].contacts == {support}
 
 
-def test_cameras_see_the_desk_and_blocks():
-    env = CalvinEnv(scene="D", task="open_drawer")
-    try:
-        obs, _ = env.reset(seed=0, options={"scene_obs": table_scene_obs("D")})
-        static, gripper = obs["pixels"]["static"], obs["pixels"]["gripper"]
-        assert static.shape == (200, 200, 3) and static.dtype == np.uint8
-        assert gripper.shape == (84, 84, 3) and gripper.dtype == np.uint8
-        np.testing.assert_array_equal(env.render(), static)
-        red = (static[..., 0] > 150) & (static[..., 1] < 80) & (static[..., 2] < 80)
-        assert red.sum() > 20, "the red block on the table should be visible"
-        # Moving the desk away changes much of the static image: the camera looks at the desk.
-        env.physics.resetBasePositionAndOrientation(env.tabletop.desk_uid, (0, 0, -20), (0, 0, 0, 1))
-        changed = np.abs(env.render().astype(int) - static.astype(int)).sum(-1) > 30
-        assert changed.mean() > 0.25
-        assert gripper.std() > 10
-    finally:
-        env.close()
+def test_cameras_see_the_desk_and_blocks(closing):
+    env = closing(CalvinEnv(scene="D", task="open_drawer"))
+    obs, _ = env.reset(seed=0, options={"scene_obs": table_scene_obs("D")})
+    static, gripper = obs["pixels"]["static"], obs["pixels"]["gripper"]
+    assert static.shape == (200, 200, 3) and static.dtype == np.uint8
+    assert gripper.shape == (84, 84, 3) and gripper.dtype == np.uint8
+    np.testing.assert_array_equal(env.render(), static)
+    red = (static[..., 0] > 150) & (static[..., 1] < 80) & (static[..., 2] < 80)
+    assert red.sum() > 20, "the red block on the table should be visible"
+    # Moving the desk away changes much of the static image: the camera looks at the desk.
+    env.physics.resetBasePositionAndOrientation(env.tabletop.desk_uid, (0, 0, -20), (0, 0, 0, 1))
+    changed = np.abs(env.render().astype(int) - static.astype(int)).sum(-1) > 30
+    assert changed.mean() > 0.25
+    assert gripper.std() > 10
 
 
 def test_egl_renderer_renders_or_raises_a_clear_error():
@@ -138,16 +132,13 @@ def test_relative_action_moves_the_tool_in_the_commanded_direction(state_env, ax
     assert np.abs(np.delete(moved, axis)).max() < 0.02
 
 
-def test_absolute_action_reaches_the_target_pose():
-    env = CalvinEnv(task="open_drawer", obs_type="state", action_mode="absolute")
-    try:
-        obs, _ = env.reset(seed=0)
-        target = obs["agent_pos"][:6].astype(np.float64) + [0.05, 0.05, -0.05, 0, 0, 0.3]
-        obs, *_ = run(env, np.r_[target, OPEN].astype(np.float32), 30)
-        np.testing.assert_allclose(obs["agent_pos"][:3], target[:3], atol=0.01)
-        assert abs(np.angle(np.exp(1j * (obs["agent_pos"][5] - target[5])))) < 0.05
-    finally:
-        env.close()
+def test_absolute_action_reaches_the_target_pose(closing):
+    env = closing(CalvinEnv(task="open_drawer", obs_type="state", action_mode="absolute"))
+    obs, _ = env.reset(seed=0)
+    target = obs["agent_pos"][:6].astype(np.float64) + [0.05, 0.05, -0.05, 0, 0, 0.3]
+    obs, *_ = run(env, np.r_[target, OPEN].astype(np.float32), 30)
+    np.testing.assert_allclose(obs["agent_pos"][:3], target[:3], atol=0.01)
+    assert abs(np.angle(np.exp(1j * (obs["agent_pos"][5] - target[5])))) < 0.05
 
 
 def test_gripper_command_is_binarised_by_sign(state_env):
@@ -159,20 +150,17 @@ def test_gripper_command_is_binarised_by_sign(state_env):
     assert obs["agent_pos"][14] == 1 and obs["agent_pos"][6] > 0.07
 
 
-def test_state_round_trip_and_environment_state_in_rgb_order():
-    env = CalvinEnv(scene="A", task="open_drawer", obs_type="state")
-    try:
-        scene_obs = table_scene_obs("A", slider=0.1, drawer=0.05, switch=0.07, lightbulb=1, led=1)
-        robot_obs = env.robot_obs()
-        robot_obs[7:14] += 0.05
-        obs, _ = env.reset(options={"scene_obs": scene_obs, "robot_obs": robot_obs})
-        np.testing.assert_allclose(env.scene_obs(), scene_obs, atol=1e-6)
-        np.testing.assert_allclose(obs["agent_pos"][7:14], robot_obs[7:14], atol=1e-6)
-        np.testing.assert_allclose(obs["environment_state"], to_rgb_order(scene_obs, "A"), atol=1e-6)
-        # In scene A CALVIN lists pink, blue, red; environment_state lists red first.
-        np.testing.assert_allclose(obs["environment_state"][6:9], [0.05, -0.12, 0.46], atol=1e-6)
-    finally:
-        env.close()
+def test_state_round_trip_and_environment_state_in_rgb_order(closing):
+    env = closing(CalvinEnv(scene="A", task="open_drawer", obs_type="state"))
+    scene_obs = table_scene_obs("A", slider=0.1, drawer=0.05, switch=0.07, lightbulb=1, led=1)
+    robot_obs = env.robot_obs()
+    robot_obs[7:14] += 0.05
+    obs, _ = env.reset(options={"scene_obs": scene_obs, "robot_obs": robot_obs})
+    np.testing.assert_allclose(env.scene_obs(), scene_obs, atol=1e-6)
+    np.testing.assert_allclose(obs["agent_pos"][7:14], robot_obs[7:14], atol=1e-6)
+    np.testing.assert_allclose(obs["environment_state"], to_rgb_order(scene_obs, "A"), atol=1e-6)
+    # In scene A CALVIN lists pink, blue, red; environment_state lists red first.
+    np.testing.assert_allclose(obs["environment_state"][6:9], [0.05, -0.12, 0.46], atol=1e-6)
 
 
 @pytest.mark.parametrize("scene", assets.SCENES)
@@ -222,12 +210,9 @@ def test_bad_reset_states_raise(state_env):
 
 
 @pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos"])
-def test_check_env_passes(obs_type):
-    env = gym.make("gym_calvin/turn_on_led", obs_type=obs_type)
-    try:
-        check_env(env.unwrapped)
-    finally:
-        env.close()
+def test_check_env_passes(obs_type, closing):
+    env = closing(gym.make("gym_calvin/turn_on_led", obs_type=obs_type))
+    check_env(env.unwrapped)
 
 
 def test_seeded_resets_and_steps_are_deterministic():
@@ -250,14 +235,11 @@ def test_seeded_resets_and_steps_are_deterministic():
             env.close()
 
 
-def test_train_language_goals_give_our_paraphrase_instead_of_the_evaluation_sentence():
-    env = CalvinEnv(task="rotate_red_block_left", obs_type="state", goal_type="train_language")
-    try:
-        env.reset(seed=0)
-        assert env.task_description == TRAIN_SENTENCES["rotate_red_block_left"][0]
-        assert env.task_description != EVAL_SENTENCES["rotate_red_block_left"]
-    finally:
-        env.close()
+def test_train_language_goals_give_our_paraphrase_instead_of_the_evaluation_sentence(closing):
+    env = closing(CalvinEnv(task="rotate_red_block_left", obs_type="state", goal_type="train_language"))
+    env.reset(seed=0)
+    assert env.task_description == TRAIN_SENTENCES["rotate_red_block_left"][0]
+    assert env.task_description != EVAL_SENTENCES["rotate_red_block_left"]
     config = CalvinEnvConfig(task="open_drawer", obs_type="state", goal_type="train_language")
     assert config.gym_kwargs["goal_type"] == "train_language"
     assert "pixels/goal" not in config.features
@@ -265,18 +247,15 @@ def test_train_language_goals_give_our_paraphrase_instead_of_the_evaluation_sent
         CalvinEnvConfig(goal_type="sentences")
 
 
-def test_gym_ids_are_registered_with_time_limits():
+def test_gym_ids_are_registered_with_time_limits(closing):
     for task in (LONG_HORIZON, *TASK_NAMES):
         spec = gym.spec(f"gym_calvin/{task}")
         assert spec.max_episode_steps == (5 * SUBTASK_MAX_STEPS if task == LONG_HORIZON else SUBTASK_MAX_STEPS)
-    env = gym.make("gym_calvin/turn_on_led", obs_type="state")
-    try:
-        env.reset(seed=0)
-        assert env.unwrapped.task_description == EVAL_SENTENCES["turn_on_led"]
-        assert env.unwrapped.scene_state().led == 0, "turn_on_led starts with the LED off"
-        assert env.metadata["render_fps"] == 30 and env.get_wrapper_attr("_max_episode_steps") == 360
-    finally:
-        env.close()
+    env = closing(gym.make("gym_calvin/turn_on_led", obs_type="state"))
+    env.reset(seed=0)
+    assert env.unwrapped.task_description == EVAL_SENTENCES["turn_on_led"]
+    assert env.unwrapped.scene_state().led == 0, "turn_on_led starts with the LED off"
+    assert env.metadata["render_fps"] == 30 and env.get_wrapper_attr("_max_episode_steps") == 360
 
 
 def test_single_task_succeeds_when_the_oracle_fires(state_env):
@@ -290,72 +269,63 @@ def test_single_task_succeeds_when_the_oracle_fires(state_env):
     assert (reward, terminated, truncated, info["is_success"]) == (1.0, True, False, True)
 
 
-def test_grasped_start_state_holds_the_block():
-    env = CalvinEnv(task="place_in_slider", obs_type="state")
-    try:
-        env.reset(seed=0)
-        obs, *_ = run(env, np.zeros(7, dtype=np.float32) - np.eye(7)[6], 20)  # stay, gripper closed
-        held = [c for c, b in env.scene_state().blocks.items() if b.contacts == {ROBOT}]
-        assert len(held) == 1
-        assert obs["agent_pos"][6] > 0.03, "the closed fingers rest on the block, not on each other"
-    finally:
-        env.close()
+def test_grasped_start_state_holds_the_block(closing):
+    env = closing(CalvinEnv(task="place_in_slider", obs_type="state"))
+    env.reset(seed=0)
+    obs, *_ = run(env, np.zeros(7, dtype=np.float32) - np.eye(7)[6], 20)  # stay, gripper closed
+    held = [c for c, b in env.scene_state().blocks.items() if b.contacts == {ROBOT}]
+    assert len(held) == 1
+    assert obs["agent_pos"][6] > 0.03, "the closed fingers rest on the block, not on each other"
 
 
-def test_chain_switches_instruction_and_rewards_each_real_success():
-    env = CalvinEnv(task=LONG_HORIZON, obs_type="state")
-    try:
-        _, info = env.reset(options={"chain_index": 0})
-        _, tasks = get_sequences()[0]
-        assert info["tasks"] == tasks[:5] and info["chain_index"] == 0
-        assert tasks[:2] == ("rotate_blue_block_right", "move_slider_right")
-        assert env.task_description == EVAL_SENTENCES["rotate_blue_block_right"]
-        _, reward, terminated, *_ = env.step(STILL)
-        assert (reward, terminated) == (0.0, False)
+def test_chain_switches_instruction_and_rewards_each_real_success(closing):
+    env = closing(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
+    _, info = env.reset(options={"chain_index": 0})
+    _, tasks = get_sequences()[0]
+    assert info["tasks"] == tasks[:5] and info["chain_index"] == 0
+    assert tasks[:2] == ("rotate_blue_block_right", "move_slider_right")
+    assert env.task_description == EVAL_SENTENCES["rotate_blue_block_right"]
+    _, reward, terminated, *_ = env.step(STILL)
+    assert (reward, terminated) == (0.0, False)
 
-        scene_obs = env.scene_obs()
-        yaw = 6 + 6 * block_order("D").index("blue") + 5
-        scene_obs[yaw] -= np.pi / 2  # blue block turned right
-        env.tabletop.set_scene_obs(scene_obs)
+    scene_obs = env.scene_obs()
+    yaw = 6 + 6 * block_order("D").index("blue") + 5
+    scene_obs[yaw] -= np.pi / 2  # blue block turned right
+    env.tabletop.set_scene_obs(scene_obs)
+    _, reward, terminated, _, info = env.step(STILL)
+    assert (reward, terminated, info["completed"]) == (1.0, False, 1)
+    assert env.task_description == EVAL_SENTENCES["move_slider_right"]
+
+    scene_obs = env.scene_obs()
+    scene_obs[0] = 0.0  # sliding door moved right
+    env.tabletop.set_scene_obs(scene_obs)
+    _, reward, _, _, info = env.step(STILL)
+    assert (reward, info["completed"]) == (1.0, 2)
+    assert env.task_description == EVAL_SENTENCES[tasks[2]]
+
+    steps = 0
+    terminated = False
+    while not terminated and steps < SUBTASK_MAX_STEPS:
+        _, reward, terminated, truncated, info = env.step(STILL)
+        steps += 1
+    assert (steps, terminated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
+    assert (reward, truncated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
+
+
+def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):
+    env = closing(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
+    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    _, info = env.reset(seed=5)
+    described = []
+    for _ in range(5):
+        described.append(env.task_description)
         _, reward, terminated, _, info = env.step(STILL)
-        assert (reward, terminated, info["completed"]) == (1.0, False, 1)
-        assert env.task_description == EVAL_SENTENCES["move_slider_right"]
-
-        scene_obs = env.scene_obs()
-        scene_obs[0] = 0.0  # sliding door moved right
-        env.tabletop.set_scene_obs(scene_obs)
-        _, reward, _, _, info = env.step(STILL)
-        assert (reward, info["completed"]) == (1.0, 2)
-        assert env.task_description == EVAL_SENTENCES[tasks[2]]
-
-        steps = 0
-        terminated = False
-        while not terminated and steps < SUBTASK_MAX_STEPS:
-            _, reward, terminated, truncated, info = env.step(STILL)
-            steps += 1
-        assert (steps, terminated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
-        assert (reward, truncated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
-    finally:
-        env.close()
+        assert reward == 1.0
+    assert terminated and info["is_success"] and info["completed"] == 5
+    assert described == [EVAL_SENTENCES[t] for t in info["tasks"]]
 
 
-def test_chain_of_five_successes_ends_with_success(monkeypatch):
-    env = CalvinEnv(task=LONG_HORIZON, obs_type="state")
-    try:
-        monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
-        _, info = env.reset(seed=5)
-        described = []
-        for _ in range(5):
-            described.append(env.task_description)
-            _, reward, terminated, _, info = env.step(STILL)
-            assert reward == 1.0
-        assert terminated and info["is_success"] and info["completed"] == 5
-        assert described == [EVAL_SENTENCES[t] for t in info["tasks"]]
-    finally:
-        env.close()
-
-
-def test_env_config_features_and_parallel_envs():
+def test_env_config_features_and_parallel_envs(closing):
     config = CalvinEnvConfig(obs_type="state")
     assert config.episode_length == 5 * SUBTASK_MAX_STEPS
     assert set(config.features) == {"action", "agent_pos", "environment_state"}
@@ -368,13 +338,10 @@ def test_env_config_features_and_parallel_envs():
 
     envs = CalvinEnvConfig(task="open_drawer", obs_type="state").create_envs(n_envs=2, use_async_envs=True)
     assert list(envs) == ["calvin_tasks"] and list(envs["calvin_tasks"]) == [TASK_NAMES.index("open_drawer")]
-    vec = envs["calvin_tasks"][TASK_NAMES.index("open_drawer")]
-    try:
-        obs, _ = vec.reset(seed=[0, 1])
-        assert obs["agent_pos"].shape == (2, 15) and obs["environment_state"].shape == (2, 24)
-        assert list(vec.call("task_description")) == [EVAL_SENTENCES["open_drawer"]] * 2
-        assert vec.call("_max_episode_steps") == (SUBTASK_MAX_STEPS, SUBTASK_MAX_STEPS)
-        obs, reward, *_ = vec.step(np.tile(STILL, (2, 1)))
-        assert reward.shape == (2,)
-    finally:
-        vec.close()
+    vec = closing(envs["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    obs, _ = vec.reset(seed=[0, 1])
+    assert obs["agent_pos"].shape == (2, 15) and obs["environment_state"].shape == (2, 24)
+    assert list(vec.call("task_description")) == [EVAL_SENTENCES["open_drawer"]] * 2
+    assert vec.call("_max_episode_steps") == (SUBTASK_MAX_STEPS, SUBTASK_MAX_STEPS)
+    obs, reward, *_ = vec.step(np.tile(STILL, (2, 1)))
+    assert reward.shape == (2,)

@@ -46,38 +46,32 @@ def run_rollout(vec, policy, seeds):
     return rollout(vec, policy, identity, identity, identity, identity, seeds=seeds)
 
 
-def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins():
+def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins(closing):
     chains = get_sequences()
     assert chain_index(1000) == 0 and chain_index(1042) == 42 and chain_index(7) == 7
-    env = CalvinEnv(task=LONG_HORIZON, obs_type="state")
-    try:
-        _, info = env.reset(seed=1003)
-        assert info["chain_index"] == 3 and info["tasks"] == chains[3][1]
-        _, info = env.reset(seed=1003, options={"chain_index": 9})
-        assert info["chain_index"] == 9
-        with pytest.raises(ValueError, match="chain_index must be in"):
-            env.reset(options={"chain_index": 1000})
-    finally:
-        env.close()
+    env = closing(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
+    _, info = env.reset(seed=1003)
+    assert info["chain_index"] == 3 and info["tasks"] == chains[3][1]
+    _, info = env.reset(seed=1003, options={"chain_index": 9})
+    assert info["chain_index"] == 9
+    with pytest.raises(ValueError, match="chain_index must be in"):
+        env.reset(options={"chain_index": 1000})
 
 
-def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch):
+def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch, closing):
     """Every subtask succeeds at once: the policy must see the chain's 5 sentences in order."""
     monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
     chains = get_sequences()
     envs = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state").create_envs(n_envs=2)
     assert list(envs) == ["calvin"] and list(envs["calvin"]) == [0]
-    vec = envs["calvin"][0]
-    try:
-        policy = RecordingPolicy()
-        out = run_rollout(vec, policy, seeds=[1000, 1001])
-        assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
-        assert out["success"].any(dim=1).tolist() == [True, True]
-        for env_index in range(2):
-            seen = [step[env_index] for step in policy.tasks[:5]]
-            assert seen == [EVAL_SENTENCES[task] for task in chains[env_index][1]]
-    finally:
-        vec.close()
+    vec = closing(envs["calvin"][0])
+    policy = RecordingPolicy()
+    out = run_rollout(vec, policy, seeds=[1000, 1001])
+    assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
+    assert out["success"].any(dim=1).tolist() == [True, True]
+    for env_index in range(2):
+        seen = [step[env_index] for step in policy.tasks[:5]]
+        assert seen == [EVAL_SENTENCES[task] for task in chains[env_index][1]]
     # The results table maps these episodes back to chains 0 and 1 by their seeds.
     eval_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [5.0, 5.0]}}]}
     table = calvin_table(eval_info, seed=1000)
@@ -112,52 +106,46 @@ def test_all_tasks_suite_builds_one_env_per_task_with_its_instruction():
             vec.close()
 
 
-def test_image_goal_shows_the_task_done_and_replaces_the_instruction():
+def test_image_goal_shows_the_task_done_and_replaces_the_instruction(closing):
     config = CalvinEnvConfig(task="open_drawer", obs_type="pixels_static", goal_type="image")
     assert config.features["pixels/goal"].shape == (200, 200, 3)
     assert env_to_policy_features(config)["observation.images.goal"].shape == (3, 200, 200)
     assert "pixels/goal" not in CalvinEnvConfig(task="open_drawer").features_map
-    vec = config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")]
-    try:
-        obs, info = vec.reset(seed=[1000])
-        static, goal = obs["pixels"]["static"][0], obs["pixels"]["goal"][0]
-        assert goal.shape == (200, 200, 3) and goal.dtype == np.uint8
-        assert info["goal_reached"].tolist() == [True]
-        assert vec.call("task_description") == ("",)
-        changed = np.abs(goal.astype(int) - static.astype(int)).sum(-1) > 30
-        assert changed.mean() > 0.05, "the goal shows the drawer open"
-        assert preprocess_observation(obs)["observation.images.goal"].shape == (1, 3, 200, 200)
-        # The goal stays fixed while the robot moves.
-        obs, *_ = vec.step(np.tile(STILL, (1, 1)))
-        np.testing.assert_array_equal(obs["pixels"]["goal"][0], goal)
-    finally:
-        vec.close()
+    vec = closing(config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    obs, info = vec.reset(seed=[1000])
+    static, goal = obs["pixels"]["static"][0], obs["pixels"]["goal"][0]
+    assert goal.shape == (200, 200, 3) and goal.dtype == np.uint8
+    assert info["goal_reached"].tolist() == [True]
+    assert vec.call("task_description") == ("",)
+    changed = np.abs(goal.astype(int) - static.astype(int)).sum(-1) > 30
+    assert changed.mean() > 0.05, "the goal shows the drawer open"
+    assert preprocess_observation(obs)["observation.images.goal"].shape == (1, 3, 200, 200)
+    # The goal stays fixed while the robot moves.
+    obs, *_ = vec.step(np.tile(STILL, (1, 1)))
+    np.testing.assert_array_equal(obs["pixels"]["goal"][0], goal)
 
 
-def test_chain_goal_image_switches_with_the_subtask(monkeypatch):
+def test_chain_goal_image_switches_with_the_subtask(monkeypatch, closing):
     """Subtask switches show the next goal; the goals themselves come from a stub renderer here."""
     monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
-    env = GoalImages(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
-    try:
-        rendered = []
+    env = closing(GoalImages(CalvinEnv(task=LONG_HORIZON, obs_type="state")))
+    rendered = []
 
-        def render(tasks, scene_obs, robot_obs, rng):
-            rendered.append((tuple(tasks), scene_obs.shape, robot_obs.shape))
-            return [np.full((200, 200, 3), k, dtype=np.uint8) for k in range(5)], [True, True, False, True, True]
+    def render(tasks, scene_obs, robot_obs, rng):
+        rendered.append((tuple(tasks), scene_obs.shape, robot_obs.shape))
+        return [np.full((200, 200, 3), k, dtype=np.uint8) for k in range(5)], [True, True, False, True, True]
 
-        monkeypatch.setattr(env._renderer, "render", render)
-        obs, info = env.reset(seed=1000)
-        assert rendered == [(get_sequences()[0][1], (24,), (15,))]
-        assert obs["pixels"]["goal"][0, 0, 0] == 0 and info["goal_reached"]
-        goals, reached = [], []
-        for _ in range(4):
-            obs, _, _, _, info = env.step(STILL)
-            goals.append(int(obs["pixels"]["goal"][0, 0, 0]))
-            reached.append(info["goal_reached"])
-        assert goals == [1, 2, 3, 4] and reached == [True, False, True, True]
-        assert env.task_description == ""
-    finally:
-        env.close()
+    monkeypatch.setattr(env._renderer, "render", render)
+    obs, info = env.reset(seed=1000)
+    assert rendered == [(get_sequences()[0][1], (24,), (15,))]
+    assert obs["pixels"]["goal"][0, 0, 0] == 0 and info["goal_reached"]
+    goals, reached = [], []
+    for _ in range(4):
+        obs, _, _, _, info = env.step(STILL)
+        goals.append(int(obs["pixels"]["goal"][0, 0, 0]))
+        reached.append(info["goal_reached"])
+    assert goals == [1, 2, 3, 4] and reached == [True, False, True, True]
+    assert env.task_description == ""
 
 
 def test_bad_goal_type_is_named():
@@ -169,11 +157,8 @@ def test_bad_goal_type_is_named():
         gym.make("gym_calvin/open_drawer", goal_type="video")
 
 
-def test_gym_make_with_image_goals_wraps_the_env():
-    env = gym.make("gym_calvin/open_drawer", obs_type="state", goal_type="image")
-    try:
-        assert isinstance(env.unwrapped, CalvinEnv) and env.unwrapped.goal_type == "language"
-        assert set(env.observation_space["pixels"].spaces) == {"goal"}
-        assert env.get_wrapper_attr("task_description") == ""
-    finally:
-        env.close()
+def test_gym_make_with_image_goals_wraps_the_env(closing):
+    env = closing(gym.make("gym_calvin/open_drawer", obs_type="state", goal_type="image"))
+    assert isinstance(env.unwrapped, CalvinEnv) and env.unwrapped.goal_type == "language"
+    assert set(env.observation_space["pixels"].spaces) == {"goal"}
+    assert env.get_wrapper_attr("task_description") == ""

@@ -130,82 +130,70 @@ def test_agent_solves_a_sample_of_tasks_under_their_oracles():
     assert rates == {task: 1.0 for task in SAMPLE_TASKS}
 
 
-def test_recorded_rel_actions_replay_the_trajectory():
-    env = CalvinEnv(scene="D", task="lift_blue_block_table", obs_type="state")
-    try:
-        observation, _ = env.reset(seed=5)
-        start_scene, start_robot = env.scene_obs(), env.robot_obs()
-        actions, tcp = [], []
+def test_recorded_rel_actions_replay_the_trajectory(closing):
+    env = closing(CalvinEnv(scene="D", task="lift_blue_block_table", obs_type="state"))
+    observation, _ = env.reset(seed=5)
+    start_scene, start_robot = env.scene_obs(), env.robot_obs()
+    actions, tcp = [], []
 
-        def record(obs, action, absolute):
-            actions.append(action)
-            tcp.append(obs["agent_pos"][:3])
-            assert np.all(np.abs(action) <= 1.0) and abs(action[6]) == 1.0
-            assert absolute.shape == (7,) and absolute[6] == action[6]
-            # The recorded absolute action is the one CALVIN's formula maps to the executed step.
-            np.testing.assert_allclose(rel_action(absolute, obs["agent_pos"].astype(np.float64)), action, atol=1e-4)
+    def record(obs, action, absolute):
+        actions.append(action)
+        tcp.append(obs["agent_pos"][:3])
+        assert np.all(np.abs(action) <= 1.0) and abs(action[6]) == 1.0
+        assert absolute.shape == (7,) and absolute[6] == action[6]
+        # The recorded absolute action is the one CALVIN's formula maps to the executed step.
+        np.testing.assert_allclose(rel_action(absolute, obs["agent_pos"].astype(np.float64)), action, atol=1e-4)
 
-        result = perform(env, PlayAgent(env, np.random.default_rng(0)), "lift_blue_block_table", observation, record)
-        assert result.done_at is not None
-        # Replaying the rel_actions from the same start reproduces the tool path.
-        env.reset(options={"scene_obs": start_scene, "robot_obs": start_robot})
-        replayed = []
-        for action in actions:
-            replayed.append(env.robot_obs()[:3])
-            env.step(action.astype(np.float32))
-        np.testing.assert_allclose(np.array(replayed), np.array(tcp), atol=2e-3)
-    finally:
-        env.close()
+    result = perform(env, PlayAgent(env, np.random.default_rng(0)), "lift_blue_block_table", observation, record)
+    assert result.done_at is not None
+    # Replaying the rel_actions from the same start reproduces the tool path.
+    env.reset(options={"scene_obs": start_scene, "robot_obs": start_robot})
+    replayed = []
+    for action in actions:
+        replayed.append(env.robot_obs()[:3])
+        env.step(action.astype(np.float32))
+    np.testing.assert_allclose(np.array(replayed), np.array(tcp), atol=2e-3)
 
 
-def test_agent_refuses_absolute_mode_and_unknown_tasks():
-    env = CalvinEnv(task="open_drawer", obs_type="state", action_mode="absolute")
-    try:
-        with pytest.raises(ValueError, match="relative"):
-            PlayAgent(env, np.random.default_rng(0))
-    finally:
-        env.close()
-    env = CalvinEnv(task="open_drawer", obs_type="state")
-    try:
-        env.reset(seed=0)
-        with pytest.raises(ValueError, match="open_drawer"):
-            next(PlayAgent(env, np.random.default_rng(0)).motion("open_the_fridge"))
-    finally:
-        env.close()
+def test_agent_refuses_absolute_mode_and_unknown_tasks(closing):
+    env = closing(CalvinEnv(task="open_drawer", obs_type="state", action_mode="absolute"))
+    with pytest.raises(ValueError, match="relative"):
+        PlayAgent(env, np.random.default_rng(0))
+    env = closing(CalvinEnv(task="open_drawer", obs_type="state"))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="open_drawer"):
+        next(PlayAgent(env, np.random.default_rng(0)).motion("open_the_fridge"))
 
 
-def test_pushes_keep_clear_of_other_blocks_the_button_and_the_end_of_reach():
-    env = CalvinEnv(scene="D", task="push_red_block_right", obs_type="state")
-    try:
-        agent = PlayAgent(env, np.random.default_rng(0))
-        start = next(s for s in initial_states() if s["red_block"] == s["blue_block"] == "table")
-        scene_obs = initial_scene_obs(start, "D", np.random.default_rng(0))
-        order = block_order("D")
-        red, blue = (BLOCKS_START + BLOCK_DIM * order.index(color) for color in ("red", "blue"))
+def test_pushes_keep_clear_of_other_blocks_the_button_and_the_end_of_reach(closing):
+    env = closing(CalvinEnv(scene="D", task="push_red_block_right", obs_type="state"))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    start = next(s for s in initial_states() if s["red_block"] == s["blue_block"] == "table")
+    scene_obs = initial_scene_obs(start, "D", np.random.default_rng(0))
+    order = block_order("D")
+    red, blue = (BLOCKS_START + BLOCK_DIM * order.index(color) for color in ("red", "blue"))
 
-        def place(red_x: float, blue_x: float) -> None:
-            obs = scene_obs.copy()
-            obs[red : red + 3] = (red_x, -0.12, obs[red + 2])
-            obs[blue : blue + 3] = (blue_x, -0.12, obs[blue + 2])
-            obs[red + 5] = obs[blue + 5] = np.pi / 2
-            env.reset(seed=0, options={"scene_obs": obs})
+    def place(red_x: float, blue_x: float) -> None:
+        obs = scene_obs.copy()
+        obs[red : red + 3] = (red_x, -0.12, obs[red + 2])
+        obs[blue : blue + 3] = (blue_x, -0.12, obs[blue + 2])
+        obs[red + 5] = obs[blue + 5] = np.pi / 2
+        env.reset(seed=0, options={"scene_obs": obs})
 
-        place(0.05, 0.23)
-        gap = 0.18 - 0.05  # centre distance less two half blocks (each at least 0.025 wide along x)
-        room = agent.push_room("red", "right")
-        assert 0.0 < room < gap
-        assert 0.0 < agent.push_room("blue", "left") < gap
-        # Left of the red block is the button (x -0.12 in D): too close for CALVIN's 0.1 m.
-        assert agent.push_room("red", "left") < PUSH_MIN_ROOM
-        assert not agent.feasible("push_red_block_left") and agent.feasible("push_red_block_right")
-        assert agent.feasible("rotate_red_block_left")  # the blocks are far enough apart to grasp
-        place(0.05, 0.30)
-        assert agent.push_room("red", "right") == pytest.approx(room + 0.07)
-        place(0.0, REACH_X + 0.02)  # beyond the reach: no push either way
-        assert agent.push_room("blue", "left") == agent.push_room("blue", "right") == 0.0
-        assert agent.push_room("red", "right") > PUSH_MIN_ROOM
-    finally:
-        env.close()
+    place(0.05, 0.23)
+    gap = 0.18 - 0.05  # centre distance less two half blocks (each at least 0.025 wide along x)
+    room = agent.push_room("red", "right")
+    assert 0.0 < room < gap
+    assert 0.0 < agent.push_room("blue", "left") < gap
+    # Left of the red block is the button (x -0.12 in D): too close for CALVIN's 0.1 m.
+    assert agent.push_room("red", "left") < PUSH_MIN_ROOM
+    assert not agent.feasible("push_red_block_left") and agent.feasible("push_red_block_right")
+    assert agent.feasible("rotate_red_block_left")  # the blocks are far enough apart to grasp
+    place(0.05, 0.30)
+    assert agent.push_room("red", "right") == pytest.approx(room + 0.07)
+    place(0.0, REACH_X + 0.02)  # beyond the reach: no push either way
+    assert agent.push_room("blue", "left") == agent.push_room("blue", "right") == 0.0
+    assert agent.push_room("red", "right") > PUSH_MIN_ROOM
 
 
 def test_bounded_step_keeps_the_ik_target_near_a_blocked_hand():
@@ -244,147 +232,124 @@ def _reset_with(env: CalvinEnv, **where) -> None:
     env.reset(seed=0, options={"scene_obs": obs})
 
 
-def test_grasps_from_above_keep_the_open_fingers_off_a_neighbouring_block():
+def test_grasps_from_above_keep_the_open_fingers_off_a_neighbouring_block(closing):
     # In D the blue block is a 4 cm cube, the red one 5.6 cm long: with yaw pi/2 its 4 cm side,
     # which the fingers close across, lies along world x.
-    env = CalvinEnv(scene="D", task="lift_red_block_table", obs_type="state")
-    try:
-        agent = PlayAgent(env, np.random.default_rng(0))
-        far = (-0.3, -0.05, 0.0)  # the pink block, out of the way
-        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.11, -0.12, np.pi / 2), pink=far)
-        # The fingers close along (sin yaw, -cos yaw): only yaws 0 and pi (fingers along y) clear
-        # the cube's neighbour along x; the red block can only be grasped along x, into the cube.
-        yaws = agent._clear_grasp_yaws("blue")
-        np.testing.assert_allclose(np.abs(np.sin(yaws)), 0.0, atol=1e-6)
-        assert len(yaws) == 2 and agent.feasible("lift_blue_block_table")
-        assert not agent._clear_grasp_yaws("red").size
-        assert not agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
-        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.25, -0.12, np.pi / 2), pink=far)
-        assert len(agent._clear_grasp_yaws("red")) == 2 and len(agent._clear_grasp_yaws("blue")) == 4
-        assert agent.feasible("lift_red_block_table") and agent.feasible("rotate_red_block_left")
-        _reset_with(env, red=(REACH_X + 0.02, -0.12, np.pi / 2), blue=(0.05, -0.12, np.pi / 2), pink=far)
-        assert agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
-    finally:
-        env.close()
+    env = closing(CalvinEnv(scene="D", task="lift_red_block_table", obs_type="state"))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    far = (-0.3, -0.05, 0.0)  # the pink block, out of the way
+    _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.11, -0.12, np.pi / 2), pink=far)
+    # The fingers close along (sin yaw, -cos yaw): only yaws 0 and pi (fingers along y) clear
+    # the cube's neighbour along x; the red block can only be grasped along x, into the cube.
+    yaws = agent._clear_grasp_yaws("blue")
+    np.testing.assert_allclose(np.abs(np.sin(yaws)), 0.0, atol=1e-6)
+    assert len(yaws) == 2 and agent.feasible("lift_blue_block_table")
+    assert not agent._clear_grasp_yaws("red").size
+    assert not agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
+    _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.25, -0.12, np.pi / 2), pink=far)
+    assert len(agent._clear_grasp_yaws("red")) == 2 and len(agent._clear_grasp_yaws("blue")) == 4
+    assert agent.feasible("lift_red_block_table") and agent.feasible("rotate_red_block_left")
+    _reset_with(env, red=(REACH_X + 0.02, -0.12, np.pi / 2), blue=(0.05, -0.12, np.pi / 2), pink=far)
+    assert agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
 
 
-def test_a_push_needs_room_for_the_fingers_behind_the_block():
-    env = CalvinEnv(scene="D", task="push_blue_block_right", obs_type="state")
-    try:
-        agent = PlayAgent(env, np.random.default_rng(0))
-        far = (-0.3, -0.05, 0.0)
-        _reset_with(env, red=(0.0, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
-        assert agent.push_room("blue", "right") == 0.0  # the red block is where the fingers come down
-        assert agent.push_room("blue", "left") < PUSH_MIN_ROOM  # and in the way
-        _reset_with(env, red=(-0.05, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
-        assert agent.push_room("blue", "right") > PUSH_MIN_ROOM
-    finally:
-        env.close()
+def test_a_push_needs_room_for_the_fingers_behind_the_block(closing):
+    env = closing(CalvinEnv(scene="D", task="push_blue_block_right", obs_type="state"))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    far = (-0.3, -0.05, 0.0)
+    _reset_with(env, red=(0.0, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
+    assert agent.push_room("blue", "right") == 0.0  # the red block is where the fingers come down
+    assert agent.push_room("blue", "left") < PUSH_MIN_ROOM  # and in the way
+    _reset_with(env, red=(-0.05, -0.12, np.pi / 2), blue=(0.07, -0.12, np.pi / 2), pink=far)
+    assert agent.push_room("blue", "right") > PUSH_MIN_ROOM
 
 
-def test_drawer_and_door_moves_need_calvins_threshold_of_travel():
-    env = CalvinEnv(scene="D", task="open_drawer", obs_type="state")
-    try:
-        agent = PlayAgent(env, np.random.default_rng(0))
-        _reset_with(env, drawer=0.11, slider=0.14)  # half way: neither way has 0.12 m / 0.15 m left
-        assert not any(
-            agent.feasible(t) for t in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right")
-        )
-        _reset_with(env, drawer=0.0, slider=0.0)
-        assert agent.feasible("open_drawer") and agent.feasible("move_slider_left")
-        assert not agent.feasible("close_drawer") and not agent.feasible("move_slider_right")
-        _reset_with(env, drawer=assets.DRAWER_UPPER, slider=env.tabletop.layout.slide_upper)
-        assert agent.feasible("close_drawer") and agent.feasible("move_slider_right")
-    finally:
-        env.close()
+def test_drawer_and_door_moves_need_calvins_threshold_of_travel(closing):
+    env = closing(CalvinEnv(scene="D", task="open_drawer", obs_type="state"))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    _reset_with(env, drawer=0.11, slider=0.14)  # half way: neither way has 0.12 m / 0.15 m left
+    assert not any(agent.feasible(t) for t in ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right"))
+    _reset_with(env, drawer=0.0, slider=0.0)
+    assert agent.feasible("open_drawer") and agent.feasible("move_slider_left")
+    assert not agent.feasible("close_drawer") and not agent.feasible("move_slider_right")
+    _reset_with(env, drawer=assets.DRAWER_UPPER, slider=env.tabletop.layout.slide_upper)
+    assert agent.feasible("close_drawer") and agent.feasible("move_slider_right")
 
 
-def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it():
-    env = CalvinEnv(scene="D", task="open_drawer", obs_type="state")
-    try:
-        env.reset(seed=0)
-        agent = PlayAgent(env, np.random.default_rng(0))
-        rotation = agent._measured().rotation
-        agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
-        path = np.array([a[:3] for a in agent._move((0.1, -0.1, 0.55), settle=False)])
-        height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
-        # It rises straight up to the clearance height before moving towards the desk (the straight
-        # line would be 0.2 m closer to it by then); the drift is millimetres.
-        below = path[:, 2] < height - 0.01
-        assert below.any() and np.all(np.abs(path[below, :2] - (0.1, -0.45)) < 0.01)
-        np.testing.assert_allclose(path[-1], (0.1, -0.1, 0.55), atol=0.01)
-        agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
-        low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
-        assert low[:, 2].max() < 0.38
-    finally:
-        env.close()
+def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it(closing):
+    env = closing(CalvinEnv(scene="D", task="open_drawer", obs_type="state"))
+    env.reset(seed=0)
+    agent = PlayAgent(env, np.random.default_rng(0))
+    rotation = agent._measured().rotation
+    agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
+    path = np.array([a[:3] for a in agent._move((0.1, -0.1, 0.55), settle=False)])
+    height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
+    # It rises straight up to the clearance height before moving towards the desk (the straight
+    # line would be 0.2 m closer to it by then); the drift is millimetres.
+    below = path[:, 2] < height - 0.01
+    assert below.any() and np.all(np.abs(path[below, :2] - (0.1, -0.45)) < 0.01)
+    np.testing.assert_allclose(path[-1], (0.1, -0.1, 0.55), atol=0.01)
+    agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
+    low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
+    assert low[:, 2].max() < 0.38
 
 
-def test_switch_grips_take_the_smaller_of_the_two_symmetric_turns():
-    env = CalvinEnv(scene="D", task="turn_on_lightbulb", obs_type="state")
-    try:
-        env.reset(seed=0)
-        agent = PlayAgent(env, np.random.default_rng(0))
-        tilt = 1.0
-        grip = tool_rotation(0.0, tilt)
-        for yaw, expect_flip in ((0.3, False), (np.pi - 0.3, True)):
-            agent._cmd = Waypoint(np.zeros(3), tool_rotation(yaw, 0.2), 1.0)
-            chosen = agent._nearer_grip(grip)
-            flipped = grip * Rotation.from_euler("z", np.pi)
-            # Either way the fingers close along the same axis: the hand is symmetric about it.
-            np.testing.assert_allclose(np.abs(chosen.as_matrix()[:, 1] @ grip.as_matrix()[:, 1]), 1.0, atol=1e-9)
-            np.testing.assert_allclose(chosen.as_matrix()[:, 2], grip.as_matrix()[:, 2], atol=1e-9)
-            expected = flipped if expect_flip else grip
-            assert (chosen * expected.inv()).magnitude() < 1e-9
-            assert (chosen * agent._cmd.rotation.inv()).magnitude() < np.pi / 2
-    finally:
-        env.close()
+def test_switch_grips_take_the_smaller_of_the_two_symmetric_turns(closing):
+    env = closing(CalvinEnv(scene="D", task="turn_on_lightbulb", obs_type="state"))
+    env.reset(seed=0)
+    agent = PlayAgent(env, np.random.default_rng(0))
+    tilt = 1.0
+    grip = tool_rotation(0.0, tilt)
+    for yaw, expect_flip in ((0.3, False), (np.pi - 0.3, True)):
+        agent._cmd = Waypoint(np.zeros(3), tool_rotation(yaw, 0.2), 1.0)
+        chosen = agent._nearer_grip(grip)
+        flipped = grip * Rotation.from_euler("z", np.pi)
+        # Either way the fingers close along the same axis: the hand is symmetric about it.
+        np.testing.assert_allclose(np.abs(chosen.as_matrix()[:, 1] @ grip.as_matrix()[:, 1]), 1.0, atol=1e-9)
+        np.testing.assert_allclose(chosen.as_matrix()[:, 2], grip.as_matrix()[:, 2], atol=1e-9)
+        expected = flipped if expect_flip else grip
+        assert (chosen * expected.inv()).magnitude() < 1e-9
+        assert (chosen * agent._cmd.rotation.inv()).magnitude() < np.pi / 2
 
 
-def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_the_cabinet():
-    env = CalvinEnv(scene="D", task="unstack_block", obs_type="state")
-    try:
-        agent = PlayAgent(env, np.random.default_rng(0))
-        far = (-0.3, -0.05, 0.0)
+def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_the_cabinet(closing):
+    env = closing(CalvinEnv(scene="D", task="unstack_block", obs_type="state"))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    far = (-0.3, -0.05, 0.0)
 
-        def stack(x: float, y: float) -> None:
-            _reset_with(env, red=(x, y, np.pi / 2), pink=far)
-            obs = env.scene_obs()
-            i = BLOCKS_START + BLOCK_DIM * block_order("D").index("blue")
-            obs[i : i + 6] = x, y, assets.DESK_TOP_Z + 1.5 * BLOCK_HEIGHT + 0.001, 0.0, 0.0, np.pi / 2
-            env.reset(seed=0, options={"scene_obs": obs})
+    def stack(x: float, y: float) -> None:
+        _reset_with(env, red=(x, y, np.pi / 2), pink=far)
+        obs = env.scene_obs()
+        i = BLOCKS_START + BLOCK_DIM * block_order("D").index("blue")
+        obs[i : i + 6] = x, y, assets.DESK_TOP_Z + 1.5 * BLOCK_HEIGHT + 0.001, 0.0, 0.0, np.pi / 2
+        env.reset(seed=0, options={"scene_obs": obs})
 
-        stack(0.05, -0.12)
-        assert agent._unstack_color() == "blue" and agent.feasible("unstack_block")
-        stack(REACH_X + 0.03, -0.12)  # beyond REACH_X
-        assert agent._unstack_color() is None and not agent.feasible("unstack_block")
-        stack(0.05, assets.DOOR_Y[0] - 0.02)  # against the cabinet: the hand would come down on it
-        assert agent._unstack_color() is None
-        stack(-0.08, -0.12)  # against the button (x -0.12 in D): CALVIN's oracle would not count it
-        assert "button" in env.scene_state().blocks["blue"].contacts
-        assert agent._unstack_color() is None
-        _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.2, -0.12, np.pi / 2), pink=far)
-        assert agent._unstack_color() is None  # no stack at all
-    finally:
-        env.close()
+    stack(0.05, -0.12)
+    assert agent._unstack_color() == "blue" and agent.feasible("unstack_block")
+    stack(REACH_X + 0.03, -0.12)  # beyond REACH_X
+    assert agent._unstack_color() is None and not agent.feasible("unstack_block")
+    stack(0.05, assets.DOOR_Y[0] - 0.02)  # against the cabinet: the hand would come down on it
+    assert agent._unstack_color() is None
+    stack(-0.08, -0.12)  # against the button (x -0.12 in D): CALVIN's oracle would not count it
+    assert "button" in env.scene_state().blocks["blue"].contacts
+    assert agent._unstack_color() is None
+    _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.2, -0.12, np.pi / 2), pink=far)
+    assert agent._unstack_color() is None  # no stack at all
 
 
-def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked():
-    env = CalvinEnv(scene="D", task="place_in_slider", obs_type="state")
-    try:
-        env.reset(seed=0)
-        agent = PlayAgent(env, np.random.default_rng(0))
-        rotation = agent._measured().rotation
-        # Holding a block, level with the target: the straight line would run along the door.
-        agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
-        target = np.array([-0.1, -0.05, 0.6])
-        path = np.array(list(agent._approach_front(target, rotation, back=0.0, ahead=0.08, gripper=None)))
-        assert np.all(path[:, 6] == -1.0)  # still closed
-        # The hand goes to 8 cm in front of the target, at the target's x, and only then comes to it.
-        front = int(np.argmin(path[:, 1]))
-        np.testing.assert_allclose(path[front, :2], (target[0], target[1] - 0.08), atol=0.01)
-        np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
-        agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
-        assert list(agent._approach_front(target, rotation))[-1][6] == 1.0  # by default it opens
-    finally:
-        env.close()
+def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked(closing):
+    env = closing(CalvinEnv(scene="D", task="place_in_slider", obs_type="state"))
+    env.reset(seed=0)
+    agent = PlayAgent(env, np.random.default_rng(0))
+    rotation = agent._measured().rotation
+    # Holding a block, level with the target: the straight line would run along the door.
+    agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
+    target = np.array([-0.1, -0.05, 0.6])
+    path = np.array(list(agent._approach_front(target, rotation, back=0.0, ahead=0.08, gripper=None)))
+    assert np.all(path[:, 6] == -1.0)  # still closed
+    # The hand goes to 8 cm in front of the target, at the target's x, and only then comes to it.
+    front = int(np.argmin(path[:, 1]))
+    np.testing.assert_allclose(path[front, :2], (target[0], target[1] - 0.08), atol=0.01)
+    np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
+    agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
+    assert list(agent._approach_front(target, rotation))[-1][6] == 1.0  # by default it opens
