@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gym_calvin.play.agent import CALVIN_D_WINDOWS_PER_FRAME
-from gym_calvin.play.generate import DEFAULT_EPISODE_LENGTH, generate
+from gym_calvin.play.generate import CALVIN_D_WINDOWS_PER_FRAME, DEFAULT_EPISODE_LENGTH, generate
 from gym_calvin.sim.assets import SCENES
 
 

@@ -6,24 +6,25 @@ from scipy.spatial.transform import Rotation
 
 from gym_calvin.data.dataset import ACTION
 from gym_calvin.env import CalvinEnv
+from gym_calvin.play import plans
 from gym_calvin.play.agent import (
-    FRONT_RISE_CLEARANCE,
-    MAX_TARGET_LEAD,
-    MAX_TARGET_TURN_LEAD,
-    PUSH_MIN_ROOM,
-    REACH_X,
     PlayAgent,
-    Waypoint,
     applicable_tasks,
-    bounded_step,
     perform,
     play_episode,
     play_statistics,
     play_tasks,
-    rel_action,
     success_rates,
-    tool_rotation,
 )
+from gym_calvin.play.motion import (
+    FRONT_RISE_CLEARANCE,
+    MAX_TARGET_LEAD,
+    MAX_TARGET_TURN_LEAD,
+    Waypoint,
+    bounded_step,
+    rel_action,
+)
+from gym_calvin.play.scene_queries import PUSH_MIN_ROOM, REACH_X, tool_rotation
 from gym_calvin.protocol.chains import initial_scene_obs, initial_states
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim import assets
@@ -241,13 +242,13 @@ def test_grasps_from_above_keep_the_open_fingers_off_a_neighbouring_block(closin
     _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.11, -0.12, np.pi / 2), pink=far)
     # The fingers close along (sin yaw, -cos yaw): only yaws 0 and pi (fingers along y) clear
     # the cube's neighbour along x; the red block can only be grasped along x, into the cube.
-    yaws = agent._clear_grasp_yaws("blue")
+    yaws = agent.clear_grasp_yaws("blue")
     np.testing.assert_allclose(np.abs(np.sin(yaws)), 0.0, atol=1e-6)
     assert len(yaws) == 2 and agent.feasible("lift_blue_block_table")
-    assert not agent._clear_grasp_yaws("red").size
+    assert not agent.clear_grasp_yaws("red").size
     assert not agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
     _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.25, -0.12, np.pi / 2), pink=far)
-    assert len(agent._clear_grasp_yaws("red")) == 2 and len(agent._clear_grasp_yaws("blue")) == 4
+    assert len(agent.clear_grasp_yaws("red")) == 2 and len(agent.clear_grasp_yaws("blue")) == 4
     assert agent.feasible("lift_red_block_table") and agent.feasible("rotate_red_block_left")
     _reset_with(env, red=(REACH_X + 0.02, -0.12, np.pi / 2), blue=(0.05, -0.12, np.pi / 2), pink=far)
     assert agent.feasible("lift_red_block_table") and not agent.feasible("rotate_red_block_left")
@@ -280,17 +281,17 @@ def test_free_moves_from_low_in_front_of_the_desk_rise_before_crossing_it(closin
     env = closing(CalvinEnv(scene="D", task="open_drawer", obs_type="state"))
     env.reset(seed=0)
     agent = PlayAgent(env, np.random.default_rng(0))
-    rotation = agent._measured().rotation
-    agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
-    path = np.array([a[:3] for a in agent._move((0.1, -0.1, 0.55), settle=False)])
+    rotation = agent.measured().rotation
+    agent.cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)  # where opening the drawer ends
+    path = np.array([a[:3] for a in agent.move((0.1, -0.1, 0.55), settle=False)])
     height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
     # It rises straight up to the clearance height before moving towards the desk (the straight
     # line would be 0.2 m closer to it by then); the drift is millimetres.
     below = path[:, 2] < height - 0.01
     assert below.any() and np.all(np.abs(path[below, :2] - (0.1, -0.45)) < 0.01)
     np.testing.assert_allclose(path[-1], (0.1, -0.1, 0.55), atol=0.01)
-    agent._cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
-    low = np.array([a[:3] for a in agent._move((0.15, -0.43, 0.36), settle=False)])  # staying in front
+    agent.cmd = Waypoint(np.array([0.1, -0.45, 0.37]), rotation, 1.0)
+    low = np.array([a[:3] for a in agent.move((0.15, -0.43, 0.36), settle=False)])  # staying in front
     assert low[:, 2].max() < 0.38
 
 
@@ -301,15 +302,15 @@ def test_switch_grips_take_the_smaller_of_the_two_symmetric_turns(closing):
     tilt = 1.0
     grip = tool_rotation(0.0, tilt)
     for yaw, expect_flip in ((0.3, False), (np.pi - 0.3, True)):
-        agent._cmd = Waypoint(np.zeros(3), tool_rotation(yaw, 0.2), 1.0)
-        chosen = agent._nearer_grip(grip)
+        agent.cmd = Waypoint(np.zeros(3), tool_rotation(yaw, 0.2), 1.0)
+        chosen = agent.nearer_grip(grip)
         flipped = grip * Rotation.from_euler("z", np.pi)
         # Either way the fingers close along the same axis: the hand is symmetric about it.
         np.testing.assert_allclose(np.abs(chosen.as_matrix()[:, 1] @ grip.as_matrix()[:, 1]), 1.0, atol=1e-9)
         np.testing.assert_allclose(chosen.as_matrix()[:, 2], grip.as_matrix()[:, 2], atol=1e-9)
         expected = flipped if expect_flip else grip
         assert (chosen * expected.inv()).magnitude() < 1e-9
-        assert (chosen * agent._cmd.rotation.inv()).magnitude() < np.pi / 2
+        assert (chosen * agent.cmd.rotation.inv()).magnitude() < np.pi / 2
 
 
 def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_the_cabinet(closing):
@@ -325,31 +326,31 @@ def test_unstack_is_offered_only_for_a_stack_on_blocks_within_reach_in_front_of_
         env.reset(seed=0, options={"scene_obs": obs})
 
     stack(0.05, -0.12)
-    assert agent._unstack_color() == "blue" and agent.feasible("unstack_block")
+    assert agent.unstack_color() == "blue" and agent.feasible("unstack_block")
     stack(REACH_X + 0.03, -0.12)  # beyond REACH_X
-    assert agent._unstack_color() is None and not agent.feasible("unstack_block")
+    assert agent.unstack_color() is None and not agent.feasible("unstack_block")
     stack(0.05, assets.DOOR_Y[0] - 0.02)  # against the cabinet: the hand would come down on it
-    assert agent._unstack_color() is None
+    assert agent.unstack_color() is None
     stack(-0.08, -0.12)  # against the button (x -0.12 in D): CALVIN's oracle would not count it
     assert "button" in env.scene_state().blocks["blue"].contacts
-    assert agent._unstack_color() is None
+    assert agent.unstack_color() is None
     _reset_with(env, red=(0.05, -0.12, np.pi / 2), blue=(0.2, -0.12, np.pi / 2), pink=far)
-    assert agent._unstack_color() is None  # no stack at all
+    assert agent.unstack_color() is None  # no stack at all
 
 
 def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked(closing):
     env = closing(CalvinEnv(scene="D", task="place_in_slider", obs_type="state"))
     env.reset(seed=0)
     agent = PlayAgent(env, np.random.default_rng(0))
-    rotation = agent._measured().rotation
+    rotation = agent.measured().rotation
     # Holding a block, level with the target: the straight line would run along the door.
-    agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
+    agent.cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
     target = np.array([-0.1, -0.05, 0.6])
-    path = np.array(list(agent._approach_front(target, rotation, back=0.0, ahead=0.08, gripper=None)))
+    path = np.array(list(plans.approach_front(agent, target, rotation, back=0.0, ahead=0.08, gripper=None)))
     assert np.all(path[:, 6] == -1.0)  # still closed
     # The hand goes to 8 cm in front of the target, at the target's x, and only then comes to it.
     front = int(np.argmin(path[:, 1]))
     np.testing.assert_allclose(path[front, :2], (target[0], target[1] - 0.08), atol=0.01)
     np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
-    agent._cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
-    assert list(agent._approach_front(target, rotation))[-1][6] == 1.0  # by default it opens
+    agent.cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
+    assert list(plans.approach_front(agent, target, rotation))[-1][6] == 1.0  # by default it opens

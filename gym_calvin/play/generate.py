@@ -33,10 +33,14 @@ import numpy as np
 from tqdm import tqdm
 
 from gym_calvin.data.dataset import LanguageWindow, PlayDatasetWriter
-from gym_calvin.play.agent import CALVIN_D_WINDOWS_PER_FRAME, play_episode_job
+from gym_calvin.play.agent import play_episode_job
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
 
+# CALVIN task_D_D training split: 5,124 language windows over 512,077 frames.
+CALVIN_D_WINDOWS = 5124
+CALVIN_D_FRAMES = 512077
+CALVIN_D_WINDOWS_PER_FRAME = CALVIN_D_WINDOWS / CALVIN_D_FRAMES
 DEFAULT_EPISODE_LENGTH = 1000  # our design: frames per play episode
 # Our design: the task weights (`task_weights`) are updated from the completions so far after every
 # round of this many episodes (a fixed number, so the data do not depend on --workers).
