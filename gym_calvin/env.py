@@ -25,7 +25,7 @@ import numpy as np
 import pybullet
 from gymnasium import spaces
 
-from gym_calvin.protocol import chains
+from gym_calvin.protocol import chains, scene_states
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
@@ -268,7 +268,7 @@ class CalvinEnv(gym.Env):
 
         scene_obs = options.get("scene_obs")
         if scene_obs is None:
-            scene_obs = chains.initial_scene_obs(symbolic, self.scene, self.np_random)
+            scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, self.np_random)
         # Contacts cached from the last episode would warm-start the solver and break determinism.
         self._scene.park_blocks()
         self._robot.reset()

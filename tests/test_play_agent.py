@@ -25,7 +25,8 @@ from gym_calvin.play.motion import (
     rel_action,
 )
 from gym_calvin.play.scene_queries import PUSH_MIN_ROOM, REACH_X, tool_rotation
-from gym_calvin.protocol.chains import initial_scene_obs, initial_states
+from gym_calvin.protocol.chains import initial_states
+from gym_calvin.protocol.scene_states import initial_scene_obs
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim import assets
 from gym_calvin.sim.assets import BLOCK_HEIGHT, block_order

@@ -10,18 +10,15 @@ import numpy as np
 import pytest
 
 from gym_calvin.protocol.chains import (
-    BLOCK_YAW_RANGE,
     TASK_CATEGORIES,
-    block_slots,
     get_sequences,
     grasped_block,
-    initial_scene_obs,
     initial_states,
     is_valid_chain,
     next_state,
     sample_task_initial_state,
-    symbolic_state,
 )
+from gym_calvin.protocol.scene_states import BLOCK_YAW_RANGE, block_slots, initial_scene_obs, symbolic_state
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState

@@ -38,14 +38,9 @@ from gym_calvin.env import CalvinEnv
 from gym_calvin.play.motion import Hand, bounded_step, rel_action
 from gym_calvin.play.plans import FAMILY_PLANS
 from gym_calvin.play.scene_queries import FAMILY_FEASIBILITY
-from gym_calvin.protocol.chains import (
-    STATE_VALUES,
-    initial_scene_obs,
-    initial_states,
-    next_state,
-    symbolic_state,
-)
+from gym_calvin.protocol.chains import STATE_VALUES, initial_states, next_state
 from gym_calvin.protocol.language import TRAIN_SENTENCES
+from gym_calvin.protocol.scene_states import initial_scene_obs, symbolic_state
 from gym_calvin.protocol.task_specs import TASK_NAMES, task_spec
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim import assets

@@ -24,7 +24,7 @@ from gym_calvin.play.scene_queries import (
     tool_rotation,
     tool_yaw,
 )
-from gym_calvin.protocol import chains
+from gym_calvin.protocol import scene_states
 from gym_calvin.sim import assets
 from gym_calvin.sim.robot import wrap_to_pi
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, SLIDE_DOOR, SWITCH
@@ -365,7 +365,7 @@ def stack_block(agent: Hand) -> Iterator[np.ndarray]:
     if color is None:
         return
     state = agent.env.scene_state()
-    bottoms = [c for c in BLOCK_COLORS if c != color and chains.block_place(state, c, agent.env.scene) == "table"]
+    bottoms = [c for c in BLOCK_COLORS if c != color and scene_states.block_place(state, c, agent.env.scene) == "table"]
     if not bottoms:
         return
     bottom = state.blocks[bottoms[int(agent.rng.integers(len(bottoms)))]]

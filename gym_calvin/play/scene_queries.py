@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gym_calvin.env import CalvinEnv
-from gym_calvin.protocol import chains
+from gym_calvin.protocol import scene_states
 from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE
 from gym_calvin.sim import assets
 from gym_calvin.sim.robot import wrap_to_pi
@@ -107,7 +107,7 @@ class SceneQueries:
 
     def held_color(self) -> str | None:
         state = self.env.scene_state()
-        held = [c for c in BLOCK_COLORS if chains.block_place(state, c, self.env.scene) == "grasped"]
+        held = [c for c in BLOCK_COLORS if scene_states.block_place(state, c, self.env.scene) == "grasped"]
         return held[0] if held else None
 
     def push_room(self, color: str, direction: str) -> float:
@@ -212,7 +212,7 @@ class SceneQueries:
         for color in BLOCK_COLORS:
             block = state.blocks[color]
             if (
-                chains.block_place(state, color, self.env.scene) == "stacked_top"
+                scene_states.block_place(state, color, self.env.scene) == "stacked_top"
                 and block.contacts <= set(BLOCK_PARTS)
                 and block.pos[0] <= REACH_X
                 and block.pos[1] < assets.DOOR_Y[0] - STACK_CABINET_CLEARANCE

@@ -1,4 +1,7 @@
-"""CALVIN's symbolic task model: initial states, the 1000 evaluation chains, physical start states.
+"""CALVIN's symbolic task model: initial states, the 1000 evaluation chains, single-task start states.
+
+Their physical counterparts (CALVIN's start scene of a symbolic state, the symbols of a scene) are
+`protocol.scene_states`.
 
 A symbolic state is a dict with CALVIN's keys: `led`, `lightbulb` (0/1), `slider` ("left"/"right"),
 `drawer` ("open"/"closed"), `red_block`, `blue_block`, `pink_block` (where the block is, one of
@@ -22,15 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gym_calvin.protocol.task_specs import TASK_NAMES, TASK_SPECS, check_task_name
-from gym_calvin.sim.assets import (
-    BLOCK_HEIGHT,
-    DRAWER_CENTER_Y,
-    DRAWER_FLOOR_TOP_Z,
-    DRAWER_UPPER,
-    SWITCH_UPPER,
-    get_layout,
-)
-from gym_calvin.sim.state import BLOCK_COLORS, BUTTON, DESK, DRAWER, FLOOR, ROBOT, SHELF, SceneState
+from gym_calvin.sim.state import BLOCK_COLORS
 
 BLOCK_KEYS = tuple(f"{color}_block" for color in BLOCK_COLORS)
 CHAIN_LENGTH = 5  # multistep_sequences.py seq_len
@@ -198,7 +193,7 @@ def next_state(state: dict, task: str) -> dict | None:
     """The symbolic state after `task`, or None where it does not apply (no variant, or more than
     one, holds)."""
     check_task_name(task)
-    _check_symbolic_values(state)
+    check_symbolic_values(state)
     return _apply(state, task)
 
 
@@ -206,7 +201,7 @@ def is_valid_chain(state: dict, chain: tuple[str, ...]) -> bool:
     """Every task applies in turn and no two tasks share a category."""
     for task in chain:
         check_task_name(task)
-    _check_symbolic_values(state)
+    check_symbolic_values(state)
     return _is_valid(state, chain)
 
 
@@ -282,7 +277,7 @@ def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[dict, tupl
 # ---- single-task start states ----
 
 
-def _fits_slots(state: dict) -> bool:
+def fits_slots(state: dict) -> bool:
     """At most two blocks on the table slots, one per cabinet side and one in the drawer."""
     places = [state[block] for block in BLOCK_KEYS]
     on_table = places.count("table") + places.count("stacked_bottom")
@@ -308,7 +303,7 @@ def _reachable_states(max_tasks: int) -> tuple[dict, ...]:
 
 @functools.cache
 def _task_start_states(task: str) -> tuple[dict, ...]:
-    return tuple(s for s in _reachable_states(max_tasks=2) if _fits_slots(s) and _apply(s, task) is not None)
+    return tuple(s for s in _reachable_states(max_tasks=2) if fits_slots(s) and _apply(s, task) is not None)
 
 
 def sample_task_initial_state(task: str, rng: np.random.Generator) -> dict:
@@ -344,158 +339,9 @@ def grasped_block(state: dict) -> str | None:
     return held[0] if held else None
 
 
-# ---- symbolic -> physical ----
-
-# calvin_models/calvin_agent/evaluation/utils.py get_env_state_for_initial_condition (scene D):
-# the slider's "left" is the door joint's upper limit, an open drawer its upper limit, a bulb that
-# is on the switch at its upper limit; the start slots of the blocks and their yaw range.
-BLOCK_YAW_RANGE = (np.pi / 2 - np.pi / 8, np.pi / 2 + np.pi / 8)
-D_TABLE_SLOTS = ((0.05, -0.12, 0.46), (0.23, -0.12, 0.46))
-D_CABINET_SLOTS = {"slider_left": (-0.2409, 0.0924, 0.461), "slider_right": (0.0703, 0.0924, 0.461)}
-# The robot's neutral tool-centre point and yaw (calvin utils.py robot_obs). A grasped block sits
-# there with the tool's yaw, so that the fingers close across its 4 cm side.
-NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
-NEUTRAL_TCP_YAW = 1.50013585
-
-
-def _scene_slot(scene: str, surface: str, d_slot: tuple[float, float, float]) -> np.ndarray:
-    """CALVIN gives start slots for scene D only; elsewhere a slot sits at the same relative
-    position inside that scene's sampling surface as the D slot inside D's surface."""
-    (dx0, dx1), (dy0, dy1) = get_layout("D").surfaces[surface]
-    (x0, x1), (y0, y1) = get_layout(scene).surfaces[surface]
-    fx = (d_slot[0] - dx0) / (dx1 - dx0)
-    fy = (d_slot[1] - dy0) / (dy1 - dy0)
-    return np.array([x0 + fx * (x1 - x0), y0 + fy * (y1 - y0), d_slot[2]])
-
-
-def block_slots(scene: str) -> dict[str, np.ndarray]:
-    """Block start positions in `scene`: "table" (2, 3), "slider_left" (3,), "slider_right" (3,)."""
-    get_layout(scene)
-    return {
-        "table": np.stack([_scene_slot(scene, "table", slot) for slot in D_TABLE_SLOTS]),
-        **{side: _scene_slot(scene, side, slot) for side, slot in D_CABINET_SLOTS.items()},
-    }
-
-
-def _check_symbolic_values(state: dict) -> None:
+def check_symbolic_values(state: dict) -> None:
     for key, allowed in STATE_VALUES.items():
         if key not in state:
             raise ValueError(f"symbolic state lacks {key!r}; it needs the keys {list(STATE_VALUES)}")
         if state[key] not in allowed:
             raise ValueError(f"symbolic state has {key}={state[key]!r}; allowed values: {allowed}")
-
-
-def _check_placeable(state: dict) -> None:
-    _check_symbolic_values(state)
-    places = [state[block] for block in BLOCK_KEYS]
-    if not _fits_slots(state):
-        raise ValueError(
-            f"symbolic state {state} does not fit the block slots "
-            "(two on the table, one per cabinet side, one in the drawer)"
-        )
-    if (
-        places.count("grasped") != state["grasped"]
-        or places.count("stacked_top") > 1
-        or places.count("stacked_top") != places.count("stacked_bottom")
-    ):
-        raise ValueError(f"symbolic state {state} has an impossible grasp or stack")
-
-
-def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator) -> np.ndarray:
-    """CALVIN's physical start state (24,) for a symbolic state, blocks in `block_order(scene)`.
-
-    Joints and lights as in CALVIN's evaluation; table blocks take the two table slots in random
-    order, cabinet blocks the slot of their side; every block gets a yaw uniform in
-    [pi/2 - pi/8, pi/2 + pi/8]. Beyond CALVIN's 192 initial states: a "drawer" block lies in the
-    middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
-    slot), a "grasped" block at the neutral tool-centre point with the tool's yaw.
-    """
-    layout = get_layout(scene)
-    _check_placeable(initial_state)
-    slots = block_slots(scene)
-    drawer_joint = DRAWER_UPPER if initial_state["drawer"] == "open" else 0.0
-    table_slots = iter(rng.permutation(slots["table"]))
-    yaws = {color: rng.uniform(*BLOCK_YAW_RANGE) for color in BLOCK_COLORS}
-    positions: dict[str, np.ndarray] = {}
-    for color in BLOCK_COLORS:
-        place = initial_state[f"{color}_block"]
-        if place in ("table", "stacked_bottom"):
-            positions[color] = next(table_slots)
-        elif place in ("slider_left", "slider_right"):
-            positions[color] = slots[place]
-        elif place == "drawer":
-            positions[color] = np.array(
-                [
-                    layout.drawer_x,
-                    DRAWER_CENTER_Y - drawer_joint,
-                    DRAWER_FLOOR_TOP_Z + BLOCK_HEIGHT / 2,
-                ]
-            )
-        elif place == "grasped":
-            positions[color], yaws[color] = np.array(NEUTRAL_TCP_POS), NEUTRAL_TCP_YAW
-    for color in BLOCK_COLORS:
-        if initial_state[f"{color}_block"] == "stacked_top":
-            bottom = next(c for c in BLOCK_COLORS if initial_state[f"{c}_block"] == "stacked_bottom")
-            positions[color] = positions[bottom] + (0.0, 0.0, BLOCK_HEIGHT)
-
-    scene_obs = np.zeros(24)
-    scene_obs[0] = layout.slide_upper if initial_state["slider"] == "left" else 0.0
-    scene_obs[1] = drawer_joint
-    scene_obs[3] = SWITCH_UPPER if initial_state["lightbulb"] == 1 else 0.0
-    scene_obs[4] = initial_state["lightbulb"]
-    scene_obs[5] = initial_state["led"]
-    for i, color in enumerate(layout.block_order):
-        scene_obs[6 + 6 * i : 9 + 6 * i] = positions[color]
-        scene_obs[11 + 6 * i] = yaws[color]
-    return scene_obs
-
-
-# ---- physical -> symbolic ----
-
-SLIDER_LEFT_ABOVE = 0.14  # half the A/D slide range: past this the door counts as "left"
-DRAWER_OPEN_ABOVE = DRAWER_UPPER / 2
-STACK_MIN_DZ = BLOCK_HEIGHT / 2  # a block resting on another sits one block height higher
-
-
-def _cabinet_side(scene: str, x: float) -> str:
-    """The cabinet side whose sampling surface centre is nearer in x."""
-    surfaces = get_layout(scene).surfaces
-    (l0, l1), _ = surfaces["slider_left"]
-    (r0, r1), _ = surfaces["slider_right"]
-    return "slider_left" if abs(x - (l0 + l1) / 2) < abs(x - (r0 + r1) / 2) else "slider_right"
-
-
-def block_place(state: SceneState, color: str, scene: str = "D") -> str:
-    """Where a block is, as one of `BLOCK_PLACES`, or "floor" / "unknown" (CALVIN has no symbol
-    for those; no task applies to such a block)."""
-    block = state.blocks[color]
-    if block.contacts == {ROBOT}:
-        return "grasped"
-    touching = [c for c in BLOCK_COLORS if c != color and f"{c}_block" in block.contacts]
-    if any(state.blocks[c].pos[2] - block.pos[2] > STACK_MIN_DZ for c in touching):
-        return "stacked_bottom"
-    if touching and all(block.pos[2] - state.blocks[c].pos[2] > STACK_MIN_DZ for c in touching):
-        return "stacked_top"
-    if DRAWER in block.contacts:
-        return "drawer"
-    if SHELF in block.contacts:
-        return _cabinet_side(scene, float(block.pos[0]))
-    if DESK in block.contacts or BUTTON in block.contacts:
-        return "table"
-    if FLOOR in block.contacts:
-        return "floor"
-    return "unknown"
-
-
-def symbolic_state(state: SceneState, scene: str = "D") -> dict:
-    """The symbolic state (CALVIN's keys) of a physical scene; `scene` tells the cabinet sides apart."""
-    get_layout(scene)
-    places = {f"{color}_block": block_place(state, color, scene) for color in BLOCK_COLORS}
-    return {
-        "led": int(state.led),
-        "lightbulb": int(state.lightbulb),
-        "slider": "left" if state.slider > SLIDER_LEFT_ABOVE else "right",
-        "drawer": "open" if state.drawer > DRAWER_OPEN_ABOVE else "closed",
-        **places,
-        "grasped": int("grasped" in places.values()),
-    }
