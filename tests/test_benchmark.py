@@ -117,9 +117,8 @@ def test_targets_and_markdown_from_a_report(bench):
     assert "| state_only | 300.0 |" in bench.markdown(report)
 
 
-def test_env_section_runs_when_the_env_is_importable(bench):
-    if bench.env_available() is not None:
-        pytest.skip(f"gym_calvin env not usable here: {bench.env_available()}")
+def test_env_section_measures_steps_and_resets(bench):
+    assert bench.env_available() is None
     result = bench.measure_env_steps("state", steps=2, resets=1)
     assert result["steps_per_s"] > 0 and result["reset_ms"] > 0
-    assert bench.load_env_benchmark() is None or callable(bench.load_env_benchmark())
+    assert callable(bench.load_env_benchmark())
