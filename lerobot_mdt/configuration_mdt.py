@@ -231,6 +231,12 @@ class MDTConfig(PreTrainedConfig):
     scheduler_decay_steps: int = 20_000  # docs/mdt.md: D, 20 epochs of 1k steps
     scheduler_decay_lr: float = 1e-6
 
+    # CALVIN's gripper action is exactly +1 (open) or -1 (close) and MDT makes it binary at rollout
+    # (docs/mdt.md): True adds a postprocessor step that sets the last action dimension of the
+    # unnormalised actions to +1 where it is >= 0, else -1. Off by default: other datasets' grippers
+    # take other values (CALVIN's env also reads any positive value as open).
+    binary_gripper: bool = False
+
     compile_model: bool = False  # torch.compile the transformer (no trainer flag exists for it)
     push_to_hub: bool = False  # the base default True would make training fail without a repo_id
 

@@ -358,9 +358,7 @@ class MDTPolicy(PreTrainedPolicy):
         if not self._action_queue:
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
             self._action_queue.extend(chunk.transpose(0, 1))
-        action = self._action_queue.popleft().clone()
-        action[:, -1] = torch.where(action[:, -1] >= 0, 1.0, -1.0)  # CALVIN's gripper is exactly +-1
-        return action
+        return self._action_queue.popleft().clone()
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:

@@ -11,6 +11,7 @@ from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
     ObservationProcessorStep,
     PolicyAction,
+    PolicyActionProcessorStep,
     PolicyProcessorPipeline,
     ProcessorStepRegistry,
     TransitionKey,
@@ -23,6 +24,7 @@ from .configuration_mdt import MDTConfig
 from .encoders import resolve_sentence_encoder
 
 TOKENIZER_STEP_NAME = "mdt_goal_tokenizer"
+BINARY_GRIPPER_STEP_NAME = "mdt_binary_gripper"
 
 
 @dataclass
@@ -91,6 +93,32 @@ class MDTGoalTokenizerStep(ObservationProcessorStep):
         return features
 
 
+@dataclass
+@ProcessorStepRegistry.register(name=BINARY_GRIPPER_STEP_NAME)
+class MDTBinaryGripperStep(PolicyActionProcessorStep):
+    """Sets the gripper dimension (`index`) of unnormalised actions to `open` where it is >= `threshold`
+    and to `close` elsewhere: CALVIN's +1 / -1 (`MDTConfig.binary_gripper`)."""
+
+    index: int = -1
+    threshold: float = 0.0
+    open: float = 1.0
+    close: float = -1.0
+
+    def action(self, action: PolicyAction) -> PolicyAction:
+        action = action.clone()
+        gripper = action[..., self.index]
+        action[..., self.index] = torch.where(gripper >= self.threshold, self.open, self.close).to(action.dtype)
+        return action
+
+    def get_config(self) -> dict[str, Any]:
+        return {"index": self.index, "threshold": self.threshold, "open": self.open, "close": self.close}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
 def make_mdt_pre_post_processors(
     config: MDTConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -99,7 +127,7 @@ def make_mdt_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    """rename -> batch -> goal tokenizer -> device -> normalize; unnormalize -> cpu.
+    """rename -> batch -> goal tokenizer -> device -> normalize; unnormalize [-> binary gripper] -> cpu.
 
     The default steps keep LeRobot's names (lerobot-eval and fine-tuning override them by name).
     """
@@ -112,5 +140,9 @@ def make_mdt_pre_post_processors(
     )
     return make_policy_processor_pipelines(
         input_steps=[steps.rename_observations, steps.add_batch_dim, tokenizer, steps.to_device, steps.normalize],
-        output_steps=[steps.unnormalize, steps.to_cpu],
+        output_steps=[
+            steps.unnormalize,
+            *([MDTBinaryGripperStep()] if config.binary_gripper else []),
+            steps.to_cpu,
+        ],
     )

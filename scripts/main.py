@@ -101,6 +101,7 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
         "--policy.type=mdt",
         f"--policy.preset={args.preset}",
         f"--policy.device={args.device}",
+        "--policy.binary_gripper=true",  # CALVIN's gripper action is exactly +-1
         "--env.type=calvin",
         f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
         f"--env_eval_freq={args.steps + 1}",

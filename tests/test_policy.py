@@ -9,6 +9,7 @@ import draccus
 import pytest
 import torch
 from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from policy_helpers import GRIPPER, STATIC, raw_batch, tiny_config, tiny_policy
 
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
@@ -94,7 +95,35 @@ def test_shapes_of_forward_select_action_and_chunk_for_every_preset(preset):
     assert chunk.shape == (4, 10, 7) and chunk.dtype == torch.float32
     action = policy.select_action(pre(raw_batch(policy.config)))
     assert action.shape == (4, 7)
-    assert set(action[:, -1].tolist()) <= {-1.0, 1.0}
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_the_binary_gripper_is_an_option_applied_to_unnormalised_actions(binary, tmp_path):
+    """Off: select_action's actions are the chunk's; on: the postprocessor makes the gripper +-1."""
+    policy, pre, post = tiny_policy("cpu", binary_gripper=binary)
+    policy.eval()
+    batch = pre(raw_batch(policy.config))
+    torch.manual_seed(0)
+    chunk = policy.predict_action_chunk(batch)
+    torch.manual_seed(0)
+    policy.reset()
+    action = policy.select_action(batch)
+    torch.testing.assert_close(action, chunk[:, 0])
+    out = post(action)
+    if binary:
+        assert set(out[:, -1].tolist()) <= {-1.0, 1.0}
+        torch.testing.assert_close(out[:, :-1], action[:, :-1])
+        assert torch.equal(out[:, -1], torch.where(action[:, -1] >= 0, 1.0, -1.0))
+    else:
+        torch.testing.assert_close(out, action)
+    post.save_pretrained(tmp_path)
+    reloaded = PolicyProcessorPipeline.from_pretrained(
+        tmp_path,
+        config_filename="policy_postprocessor.json",
+        to_transition=policy_action_to_transition,
+        to_output=transition_to_policy_action,
+    )
+    torch.testing.assert_close(reloaded(action), out)
 
 
 def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
