@@ -1,0 +1,1 @@
+"""The scripted play agent (scene queries, motion primitives, plans per task family) and play-data generation."""

@@ -1,0 +1,1 @@
+"""CALVIN's benchmark protocol without PyBullet: task specs and oracles, chains, start states, language, results."""

@@ -1,0 +1,1 @@
+"""The simulator: procedural assets, the Panda, the PyBullet scene, and CALVIN's state vectors."""
