@@ -241,17 +241,20 @@ def can_unstack(scene: SceneQueries, task: str) -> bool:
     return scene.unstack_color() is not None
 
 
-def can_move_joint(scene: SceneQueries, task: str, direction: str) -> bool:
-    threshold = DRAWER_MIN_MOVE if "drawer" in task else SLIDER_MIN_MOVE
-    return scene.joint_travel(task) > JOINT_MARGIN + threshold
+def can_move_slider(scene: SceneQueries, task: str, direction: str) -> bool:
+    return scene.joint_travel(task) > JOINT_MARGIN + SLIDER_MIN_MOVE
+
+
+def can_move_drawer(scene: SceneQueries, task: str, direction: str) -> bool:
+    return scene.joint_travel(task) > JOINT_MARGIN + DRAWER_MIN_MOVE
 
 
 # What the scene must allow beyond the symbolic state, per task family (families not listed: nothing).
 FAMILY_FEASIBILITY: dict[str, Callable[..., bool]] = {
     "rotate_block": can_rotate,
     "push_block": can_push,
-    "move_slider": can_move_joint,
-    "move_drawer": can_move_joint,
+    "move_slider": can_move_slider,
+    "move_drawer": can_move_drawer,
     "lift_block": can_lift,
     "unstack_block": can_unstack,
 }
