@@ -50,10 +50,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
     parser.add_argument("--scene", default="D")
-    parser.add_argument("--frames", type=int, default=150_000, help="play-data frames to generate")
+    parser.add_argument("--frames", type=int, default=300_000, help="play-data frames to generate")
     parser.add_argument("--cameras", action="store_true", help="record and train on both cameras")
     parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
-    parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
+    parser.add_argument("--steps", type=int, default=5_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
@@ -91,7 +91,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
     """The training command and its torch threads. On 2 cores LeRobot's reader needs a loader
     process of its own, and a second torch thread beside it only competes; with the data in
-    memory both cores train (RESULTS.md)."""
+    memory every core trains (RESULTS.md), or OMP_NUM_THREADS threads where the caller set it."""
     in_memory = args.loader == "in_memory" or (args.loader == "auto" and not args.cameras)
     if in_memory and args.cameras:
         raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=lerobot")
@@ -116,7 +116,8 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
         f"--output_dir={train_dir.absolute()}",
         "--wandb.enable=false",
     ]
-    return command, (os.cpu_count() or 1) if in_memory else 1
+    threads = int(os.environ.get("OMP_NUM_THREADS", os.cpu_count() or 1)) if in_memory else 1
+    return command, threads
 
 
 @contextmanager
