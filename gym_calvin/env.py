@@ -42,6 +42,9 @@ OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
 ACTION_MODES = ("relative", "absolute")
 RENDERERS = ("tiny", "egl")
 LANGUAGE_GOAL_TYPES = ("language", "train_language")
+# No task: the episode never ends and earns no reward (the play agent and the goal renderer run
+# their own oracles over long stretches of play).
+FREE_PLAY = "free_play"
 
 # calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
 STATIC_CAMERA = {
@@ -73,7 +76,9 @@ class CalvinEnv(gym.Env):
     task: "long_horizon" (one episode is one of CALVIN's 1000 evaluation chains, reward +1 per
     completed subtask, terminated after 5 successes or when a subtask runs out of its 360 steps;
     `info["is_success"]` when all 5 succeed) or one of the 34 task names (a random start state in
-    which the task applies, reward 1 and termination when done, at most 360 steps).
+    which the task applies, reward 1 and termination when done, at most 360 steps), or
+    "free_play" (no task, no end). Stepping after the episode ended, or before the first reset,
+    is an error: reset first.
     reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
     `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
     and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
@@ -95,7 +100,7 @@ class CalvinEnv(gym.Env):
         goal_type: str = "language",
     ):
         _check_choice("scene", scene, SCENES)
-        _check_choice("task", task, (LONG_HORIZON, *TASK_NAMES))
+        _check_choice("task", task, (LONG_HORIZON, FREE_PLAY, *TASK_NAMES))
         _check_choice("obs_type", obs_type, OBS_TYPES)
         _check_choice("action_mode", action_mode, ACTION_MODES)
         _check_choice("renderer", renderer, RENDERERS)
@@ -142,7 +147,8 @@ class CalvinEnv(gym.Env):
         self.observation_space = spaces.Dict(observation)
 
         self._chain_index = -1
-        self._subtasks: tuple[str, ...] = (task,) if task != LONG_HORIZON else ()
+        self._subtasks: tuple[str, ...] = (task,) if task in TASK_NAMES else ()
+        self._needs_reset = True
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start: SceneState | None = None
@@ -207,15 +213,16 @@ class CalvinEnv(gym.Env):
         return self._subtasks
 
     @property
-    def current_subtask(self) -> str:
-        return self._subtasks[self.subtask_index()]
+    def current_subtask(self) -> str | None:
+        """The subtask being attempted (None in free play)."""
+        return self._subtasks[self.subtask_index()] if self._subtasks else None
 
     @property
     def task_description(self) -> str:
         """CALVIN's evaluation sentence of the current subtask (LeRobot feeds it to the policy),
         our first training paraphrase of it with goal_type "train_language"."""
-        if not self._subtasks:
-            raise RuntimeError("Call reset() before reading task_description")
+        if self.current_subtask is None:
+            raise RuntimeError(f"task_description needs a task: call reset() first ({self.task!r} has none)")
         if self.goal_type == "train_language":
             return TRAIN_SENTENCES[self.current_subtask][0]
         return EVAL_SENTENCES[self.current_subtask]
@@ -240,7 +247,7 @@ class CalvinEnv(gym.Env):
 
     def _info(self) -> dict:
         info = {
-            "is_success": self._completed == len(self._subtasks),
+            "is_success": bool(self._subtasks) and self._completed == len(self._subtasks),
             "completed": self._completed,
             "subtask": self.current_subtask,
             "chain_index": self._chain_index,
@@ -263,7 +270,7 @@ class CalvinEnv(gym.Env):
                 raise ValueError(f"chain_index must be in [0, {len(sequences)}), got {index}")
             self._chain_index = int(index)
             symbolic, self._subtasks = sequences[self._chain_index]
-        elif "scene_obs" not in options:
+        elif self.task != FREE_PLAY and "scene_obs" not in options:
             symbolic = chains.sample_task_initial_state(self.task, self.np_random)
 
         scene_obs = options.get("scene_obs")
@@ -280,6 +287,7 @@ class CalvinEnv(gym.Env):
         self._completed = 0
         self._subtask_steps = 0
         self._subtask_start = self._scene.scene_state()
+        self._needs_reset = False
         return self._observation(), self._info()
 
     def _reset_robot(self, robot_obs, symbolic: dict | None):
@@ -295,8 +303,10 @@ class CalvinEnv(gym.Env):
             self._robot.reset()
 
     def step(self, action):
-        if not self._subtasks:
-            raise RuntimeError("Call reset() before step()")
+        if self._needs_reset:
+            if self._subtask_start is None:
+                raise RuntimeError("Call reset() before step()")
+            raise RuntimeError("The episode has ended (terminated): call reset() before stepping again")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
@@ -313,6 +323,8 @@ class CalvinEnv(gym.Env):
 
         reward = 0.0
         terminated = False
+        if self.task == FREE_PLAY:
+            return self._observation(), reward, terminated, False, self._info()
         now = self._scene.scene_state()
         if is_task_done(self.current_subtask, self._subtask_start, now):
             reward = 1.0
@@ -323,6 +335,7 @@ class CalvinEnv(gym.Env):
         else:
             self._subtask_steps += 1
             terminated = self._subtask_steps >= SUBTASK_MAX_STEPS
+        self._needs_reset = terminated
         return self._observation(), reward, terminated, False, self._info()
 
     def close(self):

@@ -21,9 +21,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gym_calvin.env import LANGUAGE_GOAL_TYPES, STATIC_CAMERA, CalvinEnv
+from gym_calvin.env import FREE_PLAY, LANGUAGE_GOAL_TYPES, STATIC_CAMERA, CalvinEnv
 from gym_calvin.play.agent import PlayAgent, perform, settle
-from gym_calvin.protocol.task_specs import TASK_NAMES
 
 GOAL_TYPES = (*LANGUAGE_GOAL_TYPES, "image")
 GOAL_ATTEMPTS = 3  # agent runs (fresh random motions) before a goal counts as not reached
@@ -35,8 +34,8 @@ class GoalRenderer:
     """Renders goal images with the play agent in a separate, state-only env of the same scene."""
 
     def __init__(self, scene: str, renderer: str):
-        # The task only names the env; the agent's tasks are checked with their own oracles.
-        self._env = CalvinEnv(scene=scene, task=TASK_NAMES[0], obs_type="state", renderer=renderer, render_mode=None)
+        # Free play: the agent's tasks are checked with their own oracles.
+        self._env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="state", renderer=renderer, render_mode=None)
 
     def render(
         self, tasks: Sequence[str], scene_obs: np.ndarray, robot_obs: np.ndarray, rng: np.random.Generator

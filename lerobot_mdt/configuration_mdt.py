@@ -162,7 +162,7 @@ class MDTConfig(PreTrainedConfig):
     gripper_shift_pad: int = 4  # docs/mdt.md: gripper camera
     resnet_group_size: int = 16  # docs/mdt.md: GroupNorm with C/16 groups
     voltron_path: str | None = None  # local Voltron v-cond checkpoint as a timm ViT-S/16 state dict
-    voltron_dim: int = 384  # docs/mdt.md: Voltron v-cond ViT-S width
+    voltron_dim: int = 384  # docs/mdt.md: v-cond ViT-S width; 768 builds v-cond-base (ViT-B)
     voltron_n_latents: int = 3  # docs/mdt.md: tokens per camera after resampling
     clip_vision_model: str = "ViT-B-16"  # CLIP image encoder for vision_encoder="clip"
 
@@ -190,7 +190,7 @@ class MDTConfig(PreTrainedConfig):
     num_inference_steps: int = 10
     sampler: str = "ddim"
     noise_schedule: str = "exponential"
-    karras_rho: float = 7.0
+    karras_rho: float = 7.0  # Karras et al. 2022, eq. 5; used by noise_schedule="karras"
     ancestral_eta: float = 1.0
 
     # EMA of the weights (docs/mdt.md: decay 1 - (1 + step)^(-2/3), capped at 0.9999).
@@ -288,6 +288,17 @@ class MDTConfig(PreTrainedConfig):
             raise ValueError("num_inference_steps must be >= 1")
         if not 0 < self.sigma_min < self.sigma_max:
             raise ValueError(f"need 0 < sigma_min ({self.sigma_min}) < sigma_max ({self.sigma_max})")
+        if self.goal_image_encoder == "resnet18" and self.vision_encoder != "resnet18":
+            raise ValueError(
+                "goal_image_encoder='resnet18' encodes goal images with the static camera's ResNet-18, so it "
+                f"needs vision_encoder='resnet18' (got {self.vision_encoder!r}); use goal_image_encoder='clip'"
+            )
+        if self.use_goal_alignment and self.goal_modalities != "both":
+            logging.warning(
+                "MDTConfig: goal_modalities=%r trains on one goal modality, so there is no pair of goals to "
+                "align and the alignment loss is off (use_goal_alignment has no effect)",
+                self.goal_modalities,
+            )
 
     def preset_overrides(self) -> dict[str, object]:
         """The preset-controlled fields whose value differs from the preset (for logging)."""

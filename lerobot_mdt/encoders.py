@@ -21,6 +21,8 @@ CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 RESNET18_FEATURE_DIM = 512  # width of ResNet-18's last stage
 SENTENCE_ENCODER_HUB_ID = "sentence-transformers/all-MiniLM-L6-v2"
+# Voltron's released backbones by width (docs/mdt.md): v-cond is a ViT-S/16, v-cond-base a ViT-B/16.
+VOLTRON_VITS = {384: "vit_small_patch16_224", 768: "vit_base_patch16_224"}
 
 open_clip.add_model_config(Path(__file__).parent / "clip_configs")
 
@@ -145,19 +147,22 @@ def resolve_sentence_encoder(path: str | None) -> str:
 
 
 class VoltronTower(FrozenEncoder):
-    """Frozen Voltron v-cond visual backbone (ViT-S/16, 384-d, 196 patch tokens for 224x224).
+    """Frozen Voltron visual backbone: v-cond's ViT-S/16 (384-d) or v-cond-base's ViT-B/16 (768-d),
+    196 patch tokens for 224x224.
 
-    The architecture is timm's ViT-S/16; `checkpoint` is a local state dict of it (a Voltron
+    The architecture is timm's ViT of that width; `checkpoint` is a local state dict of it (a Voltron
     v-cond checkpoint converted to timm's key names). Without a checkpoint the tower is randomly
     initialised, which is only useful for tests and for counting parameters.
     """
 
-    def __init__(self, checkpoint: str | None, image_size: int):
+    def __init__(self, checkpoint: str | None, image_size: int, width: int = 384):
         super().__init__()
         import timm
 
+        if width not in VOLTRON_VITS:
+            raise ValueError(f"Voltron ships ViTs of width {sorted(VOLTRON_VITS)}, got voltron_dim={width}")
         self.vit = timm.create_model(
-            "vit_small_patch16_224", pretrained=False, num_classes=0, img_size=image_size, global_pool=""
+            VOLTRON_VITS[width], pretrained=False, num_classes=0, img_size=image_size, global_pool=""
         )
         if checkpoint is not None:
             state = torch.load(checkpoint, map_location="cpu", weights_only=True)
@@ -192,23 +197,6 @@ class TokenResampler(nn.Module):
         patches = self.norm(patches)
         queries = self.queries.unsqueeze(0).expand(patches.shape[0], -1, -1)
         return self.proj(F.scaled_dot_product_attention(queries, patches, patches))
-
-
-class FrozenTowerTokens(nn.Module):
-    """A frozen image tower followed by trainable tokens: Voltron patches -> resampled latents, or
-    a CLIP image embedding -> one projected token."""
-
-    def __init__(self, tower: FrozenEncoder, head: nn.Module):
-        super().__init__()
-        self.tower = tower
-        self.head = head
-
-    def forward(self, images: Tensor) -> Tensor:
-        with torch.no_grad():
-            features = self.tower(images)
-        if features.ndim == 2:
-            features = features.unsqueeze(1)
-        return self.head(features)
 
 
 class StateTokenizer(nn.Module):

@@ -89,6 +89,13 @@ def select_rows(batch: dict, mask: Tensor) -> dict:
     return out
 
 
+def same_goal(a: tuple[list[str] | None, list[Tensor]], b: tuple[list[str] | None, list[Tensor]] | None) -> bool:
+    """Whether two (instructions, goal tensors) pairs are the same goals."""
+    if b is None or a[0] != b[0] or len(a[1]) != len(b[1]):
+        return False
+    return all(x.shape == y.shape and torch.equal(x, y) for x, y in zip(a[1], b[1], strict=True))
+
+
 def count_parameters(module: nn.Module, trainable: bool) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad == trainable)
 
@@ -113,7 +120,12 @@ class MDTModel(nn.Module):
 
         self.camera_tokens = nn.ModuleDict()
         n_obs_tokens = 0
+        # The goal-aware token aligned across goals: the static camera's first output token (the
+        # code's choice), wherever the dataset lists that camera; without cameras the first state's.
+        self.aligned_obs_token = 0
         for key, tower_dim in camera_dims.items():
+            if key == static_key:
+                self.aligned_obs_token = n_obs_tokens
             if config.vision_encoder == "resnet18":
                 head, n = ResNetImageEncoder(d, config.resnet_group_size), 1
             elif config.vision_encoder == "voltron":
@@ -185,8 +197,8 @@ class MDTModel(nn.Module):
         return self.encoder(self.embed_dropout(torch.cat(parts, dim=1) + self.context_pos))
 
     def goal_aware_token(self, context: Tensor) -> Tensor:
-        """The encoder output at the first observation token (the code uses the static camera's)."""
-        return self.alignment_head(context[:, 1 + int(self.sigma_token)])
+        """The encoder output at the aligned observation token, projected for the InfoNCE."""
+        return self.alignment_head(context[:, 1 + int(self.sigma_token) + self.aligned_obs_token])
 
     def denoiser_output(self, x_noisy: Tensor, sigma: Tensor, context: Tensor) -> Tensor:
         """F(c_in x, sigma): the network that EDM's preconditioning wraps."""
@@ -200,7 +212,17 @@ class MDTPolicy(PreTrainedPolicy):
     config_class = MDTConfig
     name = "mdt"
 
-    def __init__(self, config: MDTConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
+    def __init__(
+        self,
+        config: MDTConfig,
+        dataset_stats: dict | None = None,
+        dataset_meta=None,
+        *,
+        load_frozen_weights: bool = True,
+        **kwargs,
+    ):
+        """load_frozen_weights=False builds the frozen towers' architectures only (no CLIP download, no
+        Voltron file): `from_pretrained` fills them from the checkpoint, which stores them."""
         if not isinstance(config, MDTConfig):
             raise TypeError(
                 f"MDTPolicy needs an MDTConfig, got a {type(config).__name__} (policy type "
@@ -218,15 +240,16 @@ class MDTPolicy(PreTrainedPolicy):
         self.goal_state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in config.input_features]
         action_dim = config.action_feature.shape[0]
 
-        self.vision_tower = self._build_vision_tower(config)
+        clip_pretrained = config.clip_pretrained if load_frozen_weights else None
+        self.vision_tower = self._build_vision_tower(config, clip_pretrained, load_frozen_weights)
         tower_dim = None if self.vision_tower is None else self.vision_tower.embed_dim
         self.language_tower = (
-            ClipTextTower(config.clip_text_model, config.clip_pretrained)
+            ClipTextTower(config.clip_text_model, clip_pretrained)
             if config.language_encoder == "clip"
             else SentenceTower(config.sentence_encoder_path)
         )
         self.goal_image_tower = (
-            ClipImageTower(config.clip_goal_image_model, config.clip_pretrained)
+            ClipImageTower(config.clip_goal_image_model, clip_pretrained)
             if config.goal_image_encoder == "clip"
             else None
         )
@@ -246,7 +269,8 @@ class MDTPolicy(PreTrainedPolicy):
         )
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
-        self._register_goal_state_stats(dataset_stats)
+        for name, value in self._goal_state_stats(dataset_stats).items():
+            self.register_buffer(name, value)
         self.play_goals = self._play_goals(dataset_meta) if dataset_meta is not None else None
         if config.compile_model:
             self.model.compile()
@@ -260,13 +284,27 @@ class MDTPolicy(PreTrainedPolicy):
         )
         self.reset()
 
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config: MDTConfig | None = None, **kwargs) -> MDTPolicy:
+        """Load a checkpoint from its own files: the frozen towers' weights come from the checkpoint, so
+        neither `voltron_path` nor a CLIP download is needed where it loads. Given the `dataset_stats` of
+        the dataset about to be trained on (fine-tuning), the goal states are standardised with those,
+        as LeRobot's normaliser then standardises the observations."""
+        policy = super().from_pretrained(pretrained_name_or_path, config=config, load_frozen_weights=False, **kwargs)
+        stats = kwargs.get("dataset_stats")
+        if stats:
+            for name, value in policy._goal_state_stats(stats, required=False).items():
+                getattr(policy, name).copy_(value)
+        return policy
+
     @staticmethod
-    def _build_vision_tower(config: MDTConfig) -> FrozenEncoder | None:
+    def _build_vision_tower(config: MDTConfig, clip_pretrained: str | None, load_voltron: bool) -> FrozenEncoder | None:
         """One frozen tower shared by all cameras (frozen copies per camera would be identical)."""
         if config.vision_encoder == "voltron":
-            return VoltronTower(config.voltron_path, config.static_image_size)
+            checkpoint = config.voltron_path if load_voltron else None
+            return VoltronTower(checkpoint, config.static_image_size, config.voltron_dim)
         if config.vision_encoder == "clip":
-            return ClipImageTower(config.clip_vision_model, config.clip_pretrained)
+            return ClipImageTower(config.clip_vision_model, clip_pretrained)
         return None
 
     def _play_goals(self, dataset_meta) -> PlayGoals:
@@ -296,15 +334,22 @@ class MDTPolicy(PreTrainedPolicy):
             batch[GOAL_IMAGE if key in self.camera_keys else goal_key(key)] = value
         return batch
 
-    def _register_goal_state_stats(self, dataset_stats: dict | None) -> None:
-        """Goal states are sampled raw from the dataset, so the policy standardises them itself."""
+    def _goal_state_stats(self, dataset_stats: dict | None, required: bool = True) -> dict[str, Tensor]:
+        """Goal states are sampled raw from the dataset, so the policy standardises them itself with
+        the dataset's mean and std of that state (buffers; zeros and ones where the stats lack a key,
+        or nothing for that key when not `required`)."""
+        buffers = {}
         for key in self.goal_state_keys:
+            stats = (dataset_stats or {}).get(key)
+            if stats is None and not required:
+                continue
+            stats = stats or {}
             dim = self.config.input_features[key].shape[0]
-            stats = (dataset_stats or {}).get(key, {})
             mean = torch.as_tensor(stats.get("mean", torch.zeros(dim)), dtype=torch.float32).reshape(dim)
             std = torch.as_tensor(stats.get("std", torch.ones(dim)), dtype=torch.float32).reshape(dim)
-            self.register_buffer(f"goal_mean_{module_name(key)}", mean)
-            self.register_buffer(f"goal_std_{module_name(key)}", std)
+            buffers[f"goal_mean_{module_name(key)}"] = mean
+            buffers[f"goal_std_{module_name(key)}"] = std
+        return buffers
 
     def trainable_parameter_count(self) -> int:
         return count_parameters(self.model, True)
@@ -329,7 +374,7 @@ class MDTPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
-        self._queued_tasks: list[str] | None = None
+        self._queued_goal: tuple[list[str] | None, list[Tensor]] | None = None
 
     def update(self) -> None:
         """Called by lerobot-train after every optimiser step: move the EMA toward the weights."""
@@ -350,11 +395,15 @@ class MDTPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
-        """Replan every n_action_steps from a queue; a new instruction drops the queued actions."""
-        tasks = list(batch[TASK]) if TASK in batch else None
-        if tasks != self._queued_tasks:
+        """Replan every n_action_steps from a queue; a new goal (instruction, goal image or goal
+        state) drops the queued actions, as CALVIN resets the policy at every subtask."""
+        goal = (
+            list(batch[TASK]) if TASK in batch else None,
+            [batch[key].clone() for key in (GOAL_IMAGE, GOAL_STATE, GOAL_ENV_STATE) if key in batch],
+        )
+        if not same_goal(goal, self._queued_goal):
             self._action_queue.clear()
-            self._queued_tasks = tasks
+            self._queued_goal = goal
         if not self._action_queue:
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
             self._action_queue.extend(chunk.transpose(0, 1))
@@ -375,8 +424,9 @@ class MDTPolicy(PreTrainedPolicy):
             context = fixed_context if fixed_context is not None else model.context(goal_token, obs_tokens, sigma)
             return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
 
+        schedule_options = {"rho": config.karras_rho} if config.noise_schedule == "karras" else {}
         sigmas = get_schedule(config.noise_schedule)(
-            config.num_inference_steps, config.sigma_min, config.sigma_max, device=obs_tokens.device
+            config.num_inference_steps, config.sigma_min, config.sigma_max, device=obs_tokens.device, **schedule_options
         )
         action_dim = config.action_feature.shape[0]
         x = torch.randn(obs_tokens.shape[0], config.chunk_size, action_dim, device=obs_tokens.device) * config.sigma_max
@@ -422,15 +472,28 @@ class MDTPolicy(PreTrainedPolicy):
         passes: list[tuple[float, Tensor, Tensor]] = []
         info = {"language_fraction": has_language.float().mean().item()}
         image_aware = language_aware = None
+        # One noise level per sample for both goal passes (as the code does): with the sigma token
+        # the goal-aware tokens that the InfoNCE compares then see the same sigma.
+        sigma = sample_truncated_log_logistic(
+            (actions.shape[0],),
+            c.train_noise_loc,
+            c.train_noise_scale,
+            c.train_sigma_min,
+            c.train_sigma_max,
+            device=actions.device,
+            dtype=actions.dtype,
+        )
         if use_image_goal:
             goal = self.model.image_goal_token(self._image_goal_input(batch, augment=True))
-            image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, valid)
+            image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, sigma, valid)
             passes.append((1.0, torch.arange(actions.shape[0], device=actions.device), image_loss))
             info["loss_image_goal"] = image_loss.mean().item()
         idx = has_language.nonzero(as_tuple=True)[0]
         if len(idx):
             goal = self.model.language_goal_token(self._text_embeddings(batch, idx))
-            language_loss, language_aware = self._score_matching(goal, obs_tokens[idx], actions[idx], valid[idx])
+            language_loss, language_aware = self._score_matching(
+                goal, obs_tokens[idx], actions[idx], sigma[idx], valid[idx]
+            )
             passes.append((c.language_loss_weight, idx, language_loss))
             info["loss_language_goal"] = language_loss.mean().item()
         total_weight = sum(weight for weight, _, _ in passes)
@@ -447,19 +510,10 @@ class MDTPolicy(PreTrainedPolicy):
     # Pieces ----------------------------------------------------------------------------------
 
     def _score_matching(
-        self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, valid: Tensor
+        self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, sigma: Tensor, valid: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Per-sample EDM loss (B,) and the goal-aware token (B, D) of one goal pass."""
+        """Per-sample EDM loss (B,) and the goal-aware token (B, D) of one goal pass at noise levels sigma (B,)."""
         c = self.config
-        sigma = sample_truncated_log_logistic(
-            (actions.shape[0],),
-            c.train_noise_loc,
-            c.train_noise_scale,
-            c.train_sigma_min,
-            c.train_sigma_max,
-            device=actions.device,
-            dtype=actions.dtype,
-        )
         x_noisy = actions + torch.randn_like(actions) * sigma.view(-1, 1, 1)
         context = self.model.context(goal_token, obs_tokens, sigma)
         error = (
@@ -481,6 +535,8 @@ class MDTPolicy(PreTrainedPolicy):
             if self.vision_tower is not None:
                 with torch.no_grad():
                     images = self.vision_tower(images)
+                if images.ndim == 2:  # a CLIP embedding (B, E): one token per camera
+                    images = images.unsqueeze(1)
             cameras[module_name(key)] = images
         states = {}
         for key in self.state_keys:

@@ -229,6 +229,14 @@ def _wrong_shape(split: Path) -> str:
     return "robot_obs"
 
 
+def _nan_in_a_frame(split: Path) -> str:
+    path = convert_calvin.frame_path(split, 46)
+    frame = dict(np.load(path))
+    frame["scene_obs"][3] = np.nan
+    np.savez_compressed(path, **frame)
+    return f"{path.name}: key 'scene_obs' contains NaN"
+
+
 def _remove_annotations(split: Path) -> str:
     (split / "lang_annotations" / "auto_lang_ann.npy").unlink()
     return "auto_lang_ann.npy"
@@ -253,6 +261,7 @@ def _remove_segments(split: Path) -> str:
         _remove_frame,
         _truncate_frame,
         _wrong_shape,
+        _nan_in_a_frame,
         _remove_annotations,
         _window_across_segments,
         _remove_segments,

@@ -1,6 +1,7 @@
 """The play-dataset schema and PlayDatasetWriter (gym_calvin/data/dataset.py)."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -233,6 +234,28 @@ def test_an_exception_in_the_block_discards_everything(tmp_path):
         writer.add_frame(state_frame(0))
         writer.save_episode()
         raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+
+
+WRITE_THEN_WAIT = """
+import sys, time
+import numpy as np
+from gym_calvin.data.dataset import ABSOLUTE_ACTION, ACTION, ENVIRONMENT_STATE, STATE, PlayDatasetWriter
+with PlayDatasetWriter(sys.argv[1], "test/play", cameras=False) as writer:
+    writer.add_frame({STATE: np.zeros(15), ENVIRONMENT_STATE: np.zeros(24), ACTION: np.zeros(7),
+                      ABSOLUTE_ACTION: np.zeros(7)})
+    writer.save_episode()
+    print("writing", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_sigterm_while_writing_leaves_nothing_behind(tmp_path):
+    process = subprocess.Popen([sys.executable, "-c", WRITE_THEN_WAIT, str(tmp_path / "play")], stdout=subprocess.PIPE)
+    assert process.stdout.readline().strip() == b"writing"
+    assert any(path.name.endswith(".partial") for path in tmp_path.iterdir())
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=60) == 128 + signal.SIGTERM
     assert list(tmp_path.iterdir()) == []
 
 

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from gym_calvin import env as env_module
-from gym_calvin.env import CalvinEnv
+from gym_calvin.env import FREE_PLAY, CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -269,6 +269,32 @@ def test_single_task_succeeds_when_the_oracle_fires(state_env):
     assert (reward, terminated, truncated, info["is_success"]) == (1.0, True, False, True)
 
 
+def test_stepping_before_reset_or_after_the_episode_ended_is_an_error(closing):
+    env = closing(CalvinEnv(task="open_drawer", obs_type="state"))
+    with pytest.raises(RuntimeError, match="Call reset"):
+        env.step(STILL)
+    env.reset(seed=3)
+    scene_obs = env.scene_obs()
+    scene_obs[1] = 0.21  # drawer pulled open
+    env.tabletop.set_scene_obs(scene_obs)
+    assert env.step(STILL)[2], "the success ends the episode"
+    with pytest.raises(RuntimeError, match="episode has ended"):
+        env.step(STILL)
+    env.reset(seed=3)
+    assert env.step(STILL)[1] == 0.0, "a reset starts a new episode"
+
+
+def test_free_play_has_no_task_and_never_ends(closing):
+    env = closing(CalvinEnv(task=FREE_PLAY, obs_type="state"))
+    _, info = env.reset(seed=0)
+    assert info["subtask"] is None and not info["is_success"]
+    for _ in range(SUBTASK_MAX_STEPS + 1):
+        _, reward, terminated, truncated, info = env.step(STILL)
+        assert (reward, terminated, truncated, info["completed"]) == (0.0, False, False, 0)
+    with pytest.raises(RuntimeError, match="needs a task"):
+        _ = env.task_description
+
+
 def test_grasped_start_state_holds_the_block(closing):
     env = closing(CalvinEnv(task="place_in_slider", obs_type="state"))
     env.reset(seed=0)
@@ -323,6 +349,8 @@ def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):
         assert reward == 1.0
     assert terminated and info["is_success"] and info["completed"] == 5
     assert described == [EVAL_SENTENCES[t] for t in info["tasks"]]
+    with pytest.raises(RuntimeError, match="episode has ended"):
+        env.step(STILL)  # the completed count cannot grow past the chain's length
 
 
 def test_env_config_features_and_parallel_envs(closing):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -10,7 +11,7 @@ import pytest
 import torch
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
-from policy_helpers import GRIPPER, STATIC, raw_batch, tiny_config, tiny_policy
+from policy_helpers import GRIPPER, STATIC, features, raw_batch, tiny_config, tiny_policy
 
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
 from lerobot_mdt.modeling_mdt import MDTModel
@@ -140,6 +141,83 @@ def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
     assert len(calls) == 3
 
 
+def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
+    """Chains with image or state goals keep 'task' empty: the goal itself marks a new subtask."""
+    for preset, goal in (("code_mdt", "observation.images.goal"), ("cpu", "observation.goal.state")):
+        policy, pre, _ = tiny_policy(preset, n_action_steps=5)
+        policy.eval()
+        calls = []
+        original = policy.predict_action_chunk
+        policy.predict_action_chunk = lambda batch, calls=calls, original=original: calls.append(1) or original(batch)
+        batch = pre(raw_batch(policy.config, tasks=[""] * 4))
+        policy.select_action(batch)
+        policy.select_action(batch)
+        assert len(calls) == 1, preset
+        batch[goal] = batch[goal] + 0.5
+        policy.select_action(batch)
+        assert len(calls) == 2, preset
+
+
+def test_karras_rho_shapes_the_sampling_schedule():
+    policy, pre, _ = tiny_policy("cpu", noise_schedule="karras")
+    policy.eval()
+    batch = pre(raw_batch(policy.config))
+    chunks = []
+    for rho in (2.0, 7.0):
+        policy.config.karras_rho = rho
+        torch.manual_seed(1)
+        chunks.append(policy.predict_action_chunk(batch))
+    assert not torch.allclose(chunks[0], chunks[1])
+
+
+def test_a_clip_camera_encoder_gives_one_token_per_camera():
+    policy, pre, _ = tiny_policy("code_mdt", vision_encoder="clip")
+    policy.train()
+    loss, _ = policy.forward(pre(raw_batch(policy.config)))
+    assert torch.isfinite(loss)
+    policy.eval()
+    assert policy.predict_action_chunk(pre(raw_batch(policy.config))).shape == (4, 10, 7)
+
+
+def test_resnet_goal_images_without_a_resnet_camera_encoder_are_refused():
+    with pytest.raises(ValueError, match="goal_image_encoder='resnet18'.*vision_encoder='resnet18'"):
+        tiny_config("code_mdt", vision_encoder="clip", goal_image_encoder="resnet18")
+
+
+def test_voltron_width_selects_the_backbone_and_other_widths_are_refused():
+    from lerobot_mdt.encoders import VoltronTower
+
+    with pytest.raises(ValueError, match="voltron_dim=500"):
+        VoltronTower(None, 224, width=500)
+
+
+@pytest.mark.parametrize(("preset", "tokens_per_camera"), [("code_mdt", 1), ("code_mdtv", 3)])
+def test_the_aligned_token_is_the_static_cameras_wherever_the_dataset_lists_it(preset, tokens_per_camera):
+    gripper_first = {GRIPPER: features()[GRIPPER], STATIC: features()[STATIC], **features(cameras=False)}
+    policy = tiny_policy(preset, input_features=gripper_first)[0]
+    assert policy.model.aligned_obs_token == tokens_per_camera
+    assert tiny_policy(preset)[0].model.aligned_obs_token == 0
+
+
+def test_both_goal_passes_of_a_sample_share_its_noise_level():
+    """With the sigma token the InfoNCE compares encoder outputs: they must see the same sigma."""
+    policy, pre, _ = tiny_policy("paper_d")
+    policy.train()
+    batch = pre(raw_batch(policy.config, batch_size=4, tasks=["open the drawer", "", "lift the block", ""]))
+    sigmas = []
+    original = policy.model.context
+    policy.model.context = lambda goal, obs, sigma: sigmas.append(sigma) or original(goal, obs, sigma)
+    policy.forward(batch)
+    image_pass, language_pass = sigmas
+    torch.testing.assert_close(language_pass, image_pass[torch.tensor([0, 2])])
+
+
+def test_one_goal_modality_says_that_the_alignment_loss_is_off(caplog):
+    with caplog.at_level("WARNING"):
+        tiny_config("cpu", goal_modalities="language_only")
+    assert "alignment loss is off" in caplog.text
+
+
 def test_image_goal_inference_without_language():
     policy, pre, _ = tiny_policy("code_mdt")
     policy.eval()
@@ -226,6 +304,34 @@ def test_save_and_from_pretrained_give_identical_actions(tmp_path):
     assert torch.equal(again["observation.language.tokens"], batch["observation.language.tokens"])
 
 
+def test_a_checkpoint_loads_from_its_own_files_without_voltron_file_or_clip_download(tmp_path):
+    policy = tiny_policy("code_mdtv")[0]
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    config_file = tmp_path / "config.json"
+    saved = json.loads(config_file.read_text())
+    # As on a machine that lacks the trainer's Voltron file and cannot download CLIP's weights.
+    saved.update(voltron_path=str(tmp_path / "absent" / "v-cond.pt"), clip_pretrained="openai")
+    config_file.write_text(json.dumps(saved))
+    reloaded = MDTPolicy.from_pretrained(tmp_path)
+    for name, tensor in policy.state_dict().items():
+        assert torch.equal(reloaded.state_dict()[name], tensor), name
+
+
+def test_fine_tuning_standardises_goal_states_with_the_new_datasets_stats(tmp_path):
+    def stats(shift):
+        return {
+            key: {"mean": torch.full((dim,), shift), "std": torch.full((dim,), 1 + shift)}
+            for key, dim in (("observation.state", 15), ("observation.environment_state", 24))
+        }
+
+    config = tiny_config("cpu")
+    MDTPolicy(config, dataset_stats=stats(1.0)).save_pretrained(tmp_path)
+    assert MDTPolicy.from_pretrained(tmp_path).goal_mean_state[0].item() == 1.0  # evaluation: the checkpoint's
+    tuned = MDTPolicy.from_pretrained(tmp_path, dataset_stats=stats(5.0))
+    assert tuned.goal_mean_state[0].item() == 5.0 and tuned.goal_std_environment_state[0].item() == 6.0
+
+
 def test_missing_camera_wrong_size_and_nan_actions_are_named():
     policy, pre, _ = tiny_policy("code_mdt")
     batch = pre(raw_batch(policy.config))
@@ -291,7 +397,7 @@ def test_image_and_language_passes_are_averaged_like_the_code_sub_batches(weight
     batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer"] + [""] * 7))
     calls = iter([2.0, 5.0])  # image pass first (all 8 samples), then the language pass (1 sample)
 
-    def fixed_losses(goal_token, obs_tokens, actions, valid):
+    def fixed_losses(goal_token, obs_tokens, actions, sigma, valid):
         return torch.full((actions.shape[0],), next(calls)), None
 
     policy._score_matching = fixed_losses

@@ -248,6 +248,8 @@ def read_frame(path: Path, scene: str, depth: bool) -> dict[str, np.ndarray]:
         if not np.issubdtype(value.dtype, np.uint8 if is_image else np.floating):
             expected = "uint8" if is_image else "float32 or float64"
             raise ValueError(f"{path}: key '{source}' has dtype {value.dtype}, expected {expected}")
+        if not is_image and not np.all(np.isfinite(value)):
+            raise ValueError(f"{path}: key '{source}' contains NaN or inf values")
         frame[key] = value
     frame[ENVIRONMENT_STATE] = to_rgb_order(frame[ENVIRONMENT_STATE], scene)
     return frame

@@ -14,7 +14,9 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,6 +164,10 @@ def read_language_annotations(root: str | Path) -> pd.DataFrame:
     return annotations
 
 
+def _raise_system_exit(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 def _is_lerobot_dataset(path: Path) -> bool:
     return (path / "meta" / "info.json").is_file()
 
@@ -171,7 +177,8 @@ class PlayDatasetWriter:
 
     Use as a context manager. Frames go to a temporary sibling of `root`; on a clean exit the
     dataset is finalised, the side file written and the whole directory renamed into place. On any
-    exception the temporary directory is removed and `root` is left as it was. An existing
+    exception, and on SIGTERM (which Python's default handler would turn into an exit without any
+    clean-up), the temporary directory is removed and `root` is left as it was. An existing
     non-empty `root` is refused unless `overwrite=True` and it is a LeRobot dataset; it is then
     replaced only once the new dataset is complete.
 
@@ -201,6 +208,7 @@ class PlayDatasetWriter:
         self._episode_frames = 0
         self._staging_dir: Path | None = None
         self._dataset: LeRobotDataset | None = None
+        self._previous_sigterm = None
 
     @property
     def num_windows(self) -> int:
@@ -209,6 +217,8 @@ class PlayDatasetWriter:
     def __enter__(self) -> PlayDatasetWriter:
         self._check_root_is_free()
         self.root.parent.mkdir(parents=True, exist_ok=True)
+        if threading.current_thread() is threading.main_thread():  # signal handlers live there only
+            self._previous_sigterm = signal.signal(signal.SIGTERM, _raise_system_exit)
         self._staging_dir = Path(
             tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".partial", dir=self.root.parent)
         )
@@ -224,8 +234,14 @@ class PlayDatasetWriter:
             )
         except BaseException:
             shutil.rmtree(self._staging_dir, ignore_errors=True)
+            self._restore_sigterm()
             raise
         return self
+
+    def _restore_sigterm(self) -> None:
+        if self._previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, self._previous_sigterm)
+            self._previous_sigterm = None
 
     def __exit__(self, exc_type, exc, traceback) -> None:
         try:
@@ -237,6 +253,7 @@ class PlayDatasetWriter:
                     self._dataset.finalize()  # releases LeRobot's file handles on the error path
             shutil.rmtree(self._staging_dir, ignore_errors=True)
             self._dataset = None
+            self._restore_sigterm()
 
     def add_frame(self, frame: Mapping[str, np.ndarray]) -> None:
         """Append one frame (a value for every feature key) to the current episode."""

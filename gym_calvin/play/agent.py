@@ -34,7 +34,7 @@ from gym_calvin.data.dataset import (
     STATIC_IMAGE,
     LanguageWindow,
 )
-from gym_calvin.env import CalvinEnv
+from gym_calvin.env import FREE_PLAY, CalvinEnv
 from gym_calvin.play.motion import Hand, bounded_step, rel_action
 from gym_calvin.play.plans import FAMILY_PLANS
 from gym_calvin.play.scene_queries import FAMILY_FEASIBILITY
@@ -49,7 +49,6 @@ from gym_calvin.sim.state import BLOCK_COLORS
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
 WINDOW_LENGTH = 64  # CALVIN lang_annotations: windows of nominally 64 frames, end inclusive
-_PLAY_ENV_TASK = "open_drawer"  # any task: the play loop checks the oracles itself
 
 
 class PlayAgent(Hand):
@@ -122,12 +121,14 @@ def perform(
         action = rel_action(absolute, robot_obs)
         if on_step is not None:
             on_step(observation, action, absolute)
-        observation, *_ = env.step(action.astype(np.float32))
+        observation, _, terminated, _, _ = env.step(action.astype(np.float32))
         if done_at is None and is_task_done(task, start, env.scene_state()):
             done_at = steps
             if on_done is not None:
                 on_done()
         steps += 1
+        if terminated:  # a task env ends its episode at success or after CALVIN's 360 steps
+            break
     return TaskResult(done_at, steps, observation)
 
 
@@ -201,7 +202,7 @@ def play_episode(
     1 for a task it leaves out). Every completed task gets a window with a random training
     paraphrase; which of them a dataset keeps is the generator's choice (scripts/generate_play_data.py)."""
     rng = np.random.default_rng(seed)
-    env = CalvinEnv(scene=scene, task=_PLAY_ENV_TASK, obs_type="pixels_agent_pos" if cameras else "state")
+    env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="pixels_agent_pos" if cameras else "state")
     try:
         starts = initial_states()
         symbolic = starts[int(rng.integers(len(starts)))]
