@@ -275,7 +275,9 @@ class CalvinEnv(gym.Env):
 
         scene_obs = options.get("scene_obs")
         if scene_obs is None:
-            scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, self.np_random)
+            # A chain starts where CALVIN's chain does: its slot order and yaws come from the state.
+            rng = scene_states.calvin_state_rng(symbolic) if self.task == LONG_HORIZON else self.np_random
+            scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, rng)
         # Contacts cached from the last episode would warm-start the solver and break determinism.
         self._scene.park_blocks()
         self._robot.reset()

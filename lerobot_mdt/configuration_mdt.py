@@ -36,6 +36,9 @@ _PAPER = dict(
     transformer_weight_decay=1e-3,
     alignment_projection_dim=128,
     optimizer_lr=1e-4,
+    causal_cross_attention=False,
+    action_positions=True,
+    alignment_weight=1.0,  # paper: lambda = 1
 )
 _CODE = dict(
     **_PUBLISHED_DROPOUTS,
@@ -47,6 +50,10 @@ _CODE = dict(
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
     optimizer_lr=1e-4,
+    causal_cross_attention=True,
+    action_positions=False,
+    # The code adds 1 x InfoNCE in its language sub-batch and averages the losses of its two sub-batches.
+    alignment_weight=0.5,
 )
 # Ours: small enough to train on a 2-core CPU, offline all-MiniLM-L6-v2 for language.
 _CPU = dict(
@@ -67,6 +74,9 @@ _CPU = dict(
     mlp_dropout=0.0,
     # Ours: ten times the published rate, for a small model trained briefly (RESULTS.md).
     optimizer_lr=1e-3,
+    causal_cross_attention=False,
+    action_positions=True,
+    alignment_weight=1.0,
 )
 PRESETS: dict[str, dict[str, object]] = {
     # Paper, Table 3, trained and tested on CALVIN D: 86.2M trainable parameters.
@@ -127,8 +137,9 @@ class MDTConfig(PreTrainedConfig):
             "VISUAL": NormalizationMode.IDENTITY,
             "STATE": NormalizationMode.MEAN_STD,
             "ENV": NormalizationMode.MEAN_STD,
-            # CALVIN's rel_actions are already in [-1, 1]; use MIN_MAX for other datasets.
-            "ACTION": NormalizationMode.IDENTITY,
+            # EDM here assumes actions in [-1, 1] (sigma_data 0.5): MIN_MAX maps any dataset's actions
+            # there, and leaves CALVIN's rel_actions, which span [-1, 1] already, as they are.
+            "ACTION": NormalizationMode.MIN_MAX,
         }
     )
 
@@ -147,8 +158,12 @@ class MDTConfig(PreTrainedConfig):
     # decoder-only AdaLN conditioning, which lets the encoder run once per chunk.
     sigma_conditioning: str | None = None
     sigma_embedding_mult: int | None = None  # hidden width of the sigma MLP, in units of hidden_dim
-    # The code reuses a causal mask in cross-attention (action token i sees encoder tokens 0..i).
-    causal_cross_attention: bool = False
+    # The code reuses a causal mask in cross-attention (action token i sees encoder tokens 0..i);
+    # preset: on in the code presets.
+    causal_cross_attention: bool | None = None
+    # Learned positions added to the decoder's action tokens (the paper's presets and ours); the
+    # code's decoder has none, its causal self-attention orders the tokens. Preset.
+    action_positions: bool | None = None
     attn_dropout: float | None = None  # preset; published 0.3 (docs/mdt.md)
     resid_dropout: float | None = None  # preset; published 0.1
     mlp_dropout: float | None = None  # preset; published 0.05
@@ -163,7 +178,9 @@ class MDTConfig(PreTrainedConfig):
     resnet_group_size: int = 16  # docs/mdt.md: GroupNorm with C/16 groups
     voltron_path: str | None = None  # local Voltron v-cond checkpoint as a timm ViT-S/16 state dict
     voltron_dim: int = 384  # docs/mdt.md: v-cond ViT-S width; 768 builds v-cond-base (ViT-B)
-    voltron_n_latents: int = 3  # docs/mdt.md: tokens per camera after resampling
+    # Tokens per camera after our resampler (one learned-query attention pooling per camera); the
+    # code's MDT-V resamples both cameras' patches together to 3 tokens with a Perceiver (docs/mdt.md).
+    voltron_n_latents: int = 3
     clip_vision_model: str = "ViT-B-16"  # CLIP image encoder for vision_encoder="clip"
 
     # Goal encoders. Frozen CLIP for language and goal images (docs/mdt.md: text ViT-B/32, image ViT-B/16).
@@ -201,7 +218,7 @@ class MDTConfig(PreTrainedConfig):
     # Latent goal alignment (docs/mdt.md): symmetric InfoNCE between the goal-aware token under the
     # language goal and under the image goal, lambda = 1, temperature initialised at 1/0.07.
     use_goal_alignment: bool = True
-    alignment_weight: float = 1.0
+    alignment_weight: float | None = None  # preset: 1 (paper), 0.5 (the code's effective weight)
     alignment_init_logit_scale: float = math.log(1 / 0.07)
     alignment_projection_dim: int | None = None  # width of the InfoNCE projection head (preset)
 

@@ -152,7 +152,7 @@ class MDTModel(nn.Module):
         )
         self.encoder = TransformerEncoder(d, config.n_encoder_layers, config.n_heads, **dropouts)
         self.action_in = nn.Linear(action_dim, d)
-        self.action_pos = nn.Parameter(torch.zeros(1, config.chunk_size, d))
+        self.action_pos = nn.Parameter(torch.zeros(1, config.chunk_size, d)) if config.action_positions else None
         self.decoder = TransformerDecoder(
             d,
             config.n_decoder_layers,
@@ -172,7 +172,8 @@ class MDTModel(nn.Module):
             if not isinstance(head, ResNetImageEncoder):
                 init_weights(head)
         nn.init.normal_(self.context_pos, std=0.02)
-        nn.init.normal_(self.action_pos, std=0.02)
+        if self.action_pos is not None:
+            nn.init.normal_(self.action_pos, std=0.02)
 
     def observation_tokens(self, cameras: dict[str, Tensor], states: dict[str, Tensor]) -> Tensor:
         tokens = [self.camera_tokens[name](x) for name, x in cameras.items()]
@@ -203,7 +204,9 @@ class MDTModel(nn.Module):
     def denoiser_output(self, x_noisy: Tensor, sigma: Tensor, context: Tensor) -> Tensor:
         """F(c_in x, sigma): the network that EDM's preconditioning wraps."""
         _, _, c_in = edm_scalings(sigma, self.config.sigma_data)
-        tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1)) + self.action_pos[:, : x_noisy.shape[1]]
+        tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1))
+        if self.action_pos is not None:
+            tokens = tokens + self.action_pos[:, : x_noisy.shape[1]]
         cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
         return self.action_out(self.decoder(self.embed_dropout(tokens), context, cond))
 
@@ -633,6 +636,11 @@ class MDTPolicy(PreTrainedPolicy):
         any_input = next(v for v in batch.values() if isinstance(v, Tensor))
         batch_size = batch[self.camera_keys[0]].shape[0] if self.camera_keys else batch[self.state_keys[0]].shape[0]
         has_language = self._language_mask(batch, batch_size, any_input.device)
+        if not has_language.all() and not self._has_image_goal(batch) and GOAL_IMAGE in batch:
+            raise ValueError(
+                "this MDT policy takes goal states (goal_image_encoder='state'), not the goal image in the "
+                "batch: evaluate it with language goals (--env.goal_type=language or train_language)"
+            )
         if not has_language.all() and not self._has_image_goal(batch):
             raise ValueError(
                 "MDT needs a goal for every sample: a non-empty 'task' string or a goal image "

@@ -10,6 +10,7 @@ from gym_calvin.env import FREE_PLAY, CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from gym_calvin.protocol.scene_states import calvin_state_rng, initial_scene_obs
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim import assets
 from gym_calvin.sim.assets import block_order
@@ -215,6 +216,13 @@ def test_check_env_passes(obs_type, closing):
     check_env(env.unwrapped)
 
 
+@pytest.mark.parametrize("task", [LONG_HORIZON, *TASK_NAMES])
+def test_every_gym_id_passes_check_env(task, closing):
+    """Tasks that start with a block in the hand included: a reset does not depend on the episode before."""
+    env = closing(gym.make(f"gym_calvin/{task}", obs_type="state"))
+    check_env(env.unwrapped, skip_render_check=True)
+
+
 def test_seeded_resets_and_steps_are_deterministic():
     envs = [CalvinEnv(task="lift_red_block_table", obs_type="state") for _ in range(2)]
     try:
@@ -336,6 +344,15 @@ def test_chain_switches_instruction_and_rewards_each_real_success(closing):
         steps += 1
     assert (steps, terminated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
     assert (reward, truncated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
+
+
+def test_a_chain_starts_from_calvins_start_state_whatever_the_seed(closing):
+    env = closing(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
+    state, _ = get_sequences()[3]
+    expected = initial_scene_obs(state, "D", calvin_state_rng(state))
+    for seed in (0, 7):
+        env.reset(seed=seed, options={"chain_index": 3})
+        np.testing.assert_allclose(env.scene_obs()[6:], expected[6:], atol=1e-6)
 
 
 def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):

@@ -376,6 +376,16 @@ def test_a_sample_without_any_goal_is_refused():
         policy.forward(batch)
 
 
+def test_a_state_goal_policy_given_goal_images_names_the_goal_type_to_use():
+    policy, pre, _ = tiny_policy("cpu")
+    policy.eval()
+    batch = raw_batch(policy.config, tasks=[""] * 4)
+    del batch["observation.goal.state"], batch["observation.goal.environment_state"]
+    batch["observation.images.goal"] = torch.rand(4, 3, 200, 200)
+    with pytest.raises(ValueError, match="goal states.*--env.goal_type=language"):
+        policy.select_action(pre(batch))
+
+
 def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
@@ -384,6 +394,15 @@ def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
     ).save_pretrained(tmp_path)
     with pytest.raises(TypeError, match="diffusion"):
         MDTPolicy.from_pretrained(tmp_path)
+
+
+@pytest.mark.parametrize("preset", ["code_mdt", "code_mdtv"])
+def test_code_presets_follow_the_released_code(preset):
+    config = tiny_config(preset)
+    assert config.causal_cross_attention and not config.action_positions and config.alignment_weight == 0.5
+    assert tiny_policy(preset)[0].model.action_pos is None
+    paper = tiny_config("paper_d")
+    assert not paper.causal_cross_attention and paper.action_positions and paper.alignment_weight == 1.0
 
 
 def test_causal_cross_attention_flag_reaches_the_decoder():

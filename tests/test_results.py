@@ -12,6 +12,7 @@ from gym_calvin.protocol.results import (
     format_table,
     format_task_table,
     main,
+    merged_chain_records,
     per_task_success,
     success_rates,
     task_suite_table,
@@ -137,3 +138,31 @@ def test_cli_prints_the_task_table_and_writes_a_png(tmp_path, capsys):
     path.write_text(json.dumps(eval_info(("other", 0, [1.0]))))
     with pytest.raises(ValueError, match="'calvin' or 'calvin_tasks'"):
         main([str(path)])
+
+
+def test_shards_of_the_chains_merge_into_one_table():
+    first, second = eval_info(("calvin", 0, [2.0, 3.0])), eval_info(("calvin", 0, [5.0, 0.0]))
+    merged = merged_chain_records([(second, 1002), (first, 1000)])
+    assert sorted(merged) == [(0, 2), (1, 3), (2, 5), (3, 0)]
+    assert sorted(merged) == sorted(chain_records(INFO, seed=1000))  # the same as one run of all four
+    wrapped = merged_chain_records([(first, 1998), (second, 2000)])  # chains 998, 999, then 0, 1
+    assert sorted(index for index, _ in wrapped) == [0, 1, 998, 999]
+
+
+def test_overlapping_or_missing_shards_are_refused():
+    shard = eval_info(("calvin", 0, [2.0, 3.0]))
+    with pytest.raises(ValueError, match="chain 1 is in shard 0 and in shard 1: the shards overlap"):
+        merged_chain_records([(shard, 1000), (shard, 1001)])
+    with pytest.raises(ValueError, match="leave 2 chains out.*chains 2, 3"):
+        merged_chain_records([(shard, 1000), (shard, 1004)])
+
+
+def test_cli_merges_shards_and_needs_a_seed_per_file(tmp_path, capsys):
+    paths = []
+    for i, rewards in enumerate(([2.0, 3.0], [5.0, 0.0])):
+        paths.append(tmp_path / f"shard{i}.json")
+        paths[-1].write_text(json.dumps(eval_info(("calvin", 0, rewards))))
+    main([str(p) for p in paths] + ["--seed", "1000", "1002"])
+    assert "| 4 | 75.0% |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([str(p) for p in paths] + ["--seed", "1000"])

@@ -18,7 +18,16 @@ from gym_calvin.protocol.chains import (
     next_state,
     sample_task_initial_state,
 )
-from gym_calvin.protocol.scene_states import BLOCK_YAW_RANGE, block_slots, initial_scene_obs, symbolic_state
+from gym_calvin.protocol.scene_states import (
+    BLOCK_YAW_RANGE,
+    CALVIN_STATE_KEYS,
+    block_slots,
+    calvin_state_rng,
+    calvin_state_seed,
+    fnv1_32,
+    initial_scene_obs,
+    symbolic_state,
+)
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
@@ -129,6 +138,16 @@ def _scene_state(scene_obs: np.ndarray, scene: str, initial_state: dict) -> Scen
         led=int(scene_obs[5]),
         blocks=blocks,
     )
+
+
+def test_start_states_are_seeded_as_calvin_seeds_them():
+    assert fnv1_32(b"hello world") == 2805756500  # pyhash's documented fnv1_32 value
+    state, _ = get_sequences()[0]
+    as_calvin_builds_it = {key: state[key] for key in CALVIN_STATE_KEYS}
+    expected = fnv1_32(str(as_calvin_builds_it.values()).encode("utf-16-le"))
+    assert calvin_state_seed(dict(sorted(state.items()))) == expected  # whatever our dict's key order
+    first = initial_scene_obs(state, "D", calvin_state_rng(state))
+    np.testing.assert_array_equal(initial_scene_obs(state, "D", calvin_state_rng(state)), first)
 
 
 @pytest.mark.parametrize("scene", SCENES)

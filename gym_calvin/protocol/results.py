@@ -14,6 +14,12 @@ task's success rate and their mean. Image-goal runs flag unreached goal images o
 info (`goal_reached`), which eval_info.json does not keep.
 
     python -m gym_calvin.protocol.results outputs/eval/eval_info.json [--seed 1000] [--plot sr.png]
+
+Chains evaluated in shards (`--seed=1000 --eval.n_episodes=250` on one machine, `--seed=1250` on the
+next, ...) merge into one table: pass every shard's eval_info.json and its seed, in the same order;
+chains evaluated twice, or missing between the shards, are refused.
+
+    python -m gym_calvin.protocol.results s0/eval_info.json s1/eval_info.json --seed 1000 1250
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from gym_calvin.protocol.chains import CHAIN_LENGTH, chain_index, get_sequences
+from gym_calvin.protocol.chains import CHAIN_LENGTH, NUM_EVAL_CHAINS, chain_index, get_sequences
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
 # lerobot-eval groups eval_info.json's per_task entries by the env config's suite names.
@@ -59,6 +65,34 @@ def chain_records(eval_info: dict, seed: int = DEFAULT_SEED) -> list[tuple[int, 
     return records
 
 
+def merged_chain_records(shards: Sequence[tuple[dict, int]]) -> list[tuple[int, int]]:
+    """`chain_records` of several lerobot-eval runs of the chains, given as (eval_info, seed) pairs,
+    as one run's. The shards must cover a contiguous run of chains (modulo 1000) once each."""
+    if not shards:
+        raise ValueError("no eval_info shards to merge")
+    records: list[tuple[int, int]] = []
+    shard_of: dict[int, int] = {}
+    for shard, (eval_info, seed) in enumerate(shards):
+        for index, completed in chain_records(eval_info, seed):
+            if index in shard_of:
+                raise ValueError(
+                    f"chain {index} is in shard {shard_of[index]} and in shard {shard}: the shards overlap "
+                    "(check each shard's --seed and --eval.n_episodes)"
+                )
+            shard_of[index] = shard
+            records.append((index, completed))
+    start = chain_index(min(seed for _, seed in shards))
+    covered = {(index - start) % NUM_EVAL_CHAINS for index in shard_of}
+    missing = sorted((start + k) % NUM_EVAL_CHAINS for k in range(len(shard_of)) if k not in covered)
+    if missing:
+        shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
+        raise ValueError(
+            f"the shards leave {len(missing)} chains out between them (chains {shown}); evaluate those too "
+            "or pass that shard"
+        )
+    return records
+
+
 def success_rates(lengths: Sequence[int]) -> list[float]:
     """SR(1..5): the fraction of chains that completed at least k subtasks."""
     if not lengths:
@@ -86,7 +120,11 @@ def calvin_table(eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Seq
     """CALVIN's table: n_chains, success_rates (SR 1..5), avg_len and per_task.
 
     `chains` gives the task names of each chain index (default: CALVIN's 1000 evaluation chains)."""
-    records = chain_records(eval_info, seed)
+    return records_table(chain_records(eval_info, seed), chains)
+
+
+def records_table(records: Sequence[tuple[int, int]], chains: Sequence[Sequence[str]] | None = None) -> dict:
+    """CALVIN's table of (chain index, completed subtasks) records (`calvin_table`)."""
     if chains is None:
         chains = [tasks for _, tasks in get_sequences()]
     missing = sorted({index for index, _ in records if index >= len(chains)})
@@ -184,19 +222,29 @@ def plot_table(table: dict, path: str | Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="CALVIN's results tables from lerobot-eval's eval_info.json")
-    parser.add_argument("eval_info", type=Path)
+    parser.add_argument("eval_info", type=Path, nargs="+", help="eval_info.json, or one per shard of the chains")
     parser.add_argument(
         "--seed",
         type=int,
-        default=DEFAULT_SEED,
-        help="the --seed lerobot-eval ran with (episode i ran chain (seed + i) %% 1000); default 1000",
+        nargs="+",
+        default=[DEFAULT_SEED],
+        help="the --seed lerobot-eval ran with (episode i ran chain (seed + i) %% 1000), one per eval_info; "
+        "default 1000",
     )
     parser.add_argument("--plot", type=Path, help="also write a bar plot PNG here")
     args = parser.parse_args(argv)
-    eval_info = json.loads(args.eval_info.read_text())
-    suites = {entry["task_group"] for entry in eval_info.get("per_task", [])}
+    if len(args.seed) != len(args.eval_info):
+        parser.error(f"{len(args.eval_info)} eval_info files need as many --seed values, got {len(args.seed)}")
+    infos = [json.loads(path.read_text()) for path in args.eval_info]
+    suites = {entry["task_group"] for info in infos for entry in info.get("per_task", [])}
+    if len(infos) > 1 and suites != {CHAIN_SUITE}:
+        parser.error("only runs of the chains (--env.task=long_horizon) merge into one table")
+    eval_info = infos[0]
     if CHAIN_SUITE in suites:
-        table = calvin_table(eval_info, seed=args.seed)
+        if len(infos) == 1:
+            table = calvin_table(eval_info, seed=args.seed[0])
+        else:
+            table = records_table(merged_chain_records(list(zip(infos, args.seed, strict=True))))
         print(format_table(table))
     elif TASK_SUITE in suites:
         table = task_suite_table(eval_info)

@@ -35,6 +35,33 @@ NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
 NEUTRAL_TCP_YAW = 1.50013585
 
 
+# The key order of CALVIN's symbolic states (multistep_sequences.py get_sequences), which the
+# string that seeds each start state follows.
+CALVIN_STATE_KEYS = ("led", "lightbulb", "slider", "drawer", "red_block", "blue_block", "pink_block", "grasped")
+_INT_KEYS = ("led", "lightbulb", "grasped")
+
+
+def fnv1_32(data: bytes) -> int:
+    """32-bit FNV-1 from an initial value of 0, as pyhash's fnv1_32() computes it by default."""
+    value = 0
+    for byte in data:
+        value = (value * 0x01000193) & 0xFFFFFFFF
+        value ^= byte
+    return value
+
+
+def calvin_state_seed(initial_state: dict) -> int:
+    """The seed CALVIN's evaluation gives a symbolic start state (docs/calvin.md): pyhash's fnv1_32 of
+    `str(initial_state.values())` in CALVIN's key order, the str hashed as UTF-16-LE."""
+    values = [int(initial_state[k]) if k in _INT_KEYS else str(initial_state[k]) for k in CALVIN_STATE_KEYS]
+    return fnv1_32(f"dict_values({values!r})".encode("utf-16-le"))
+
+
+def calvin_state_rng(initial_state: dict) -> np.random.RandomState:
+    """The random stream CALVIN draws a start state's table-slot order and block yaws from."""
+    return np.random.RandomState(calvin_state_seed(initial_state))
+
+
 def _scene_slot(scene: str, surface: str, d_slot: tuple[float, float, float]) -> np.ndarray:
     """CALVIN gives start slots for scene D only; elsewhere a slot sits at the same relative
     position inside that scene's sampling surface as the D slot inside D's surface."""
@@ -70,14 +97,16 @@ def _check_placeable(state: dict) -> None:
         raise ValueError(f"symbolic state {state} has an impossible grasp or stack")
 
 
-def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator) -> np.ndarray:
+def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator | np.random.RandomState) -> np.ndarray:
     """CALVIN's physical start state (24,) for a symbolic state, blocks in `block_order(scene)`.
 
     Joints and lights as in CALVIN's evaluation; table blocks take the two table slots in random
     order, cabinet blocks the slot of their side; every block gets a yaw uniform in
     [pi/2 - pi/8, pi/2 + pi/8]. Beyond CALVIN's 192 initial states: a "drawer" block lies in the
     middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
-    slot), a "grasped" block at the neutral tool-centre point with the tool's yaw.
+    slot), a "grasped" block at the neutral tool-centre point with the tool's yaw. With
+    `calvin_state_rng(initial_state)` the draws are CALVIN's own: the slot order, then the red, blue
+    and pink yaws.
     """
     layout = get_layout(scene)
     _check_placeable(initial_state)

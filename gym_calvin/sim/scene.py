@@ -94,6 +94,9 @@ class TabletopScene:
         self.layout = assets.get_layout(scene)
         client.setTimeStep(1.0 / PHYSICS_HZ)
         client.setGravity(0.0, 0.0, GRAVITY)
+        # As calvin_env's play_table_env: the solver takes contact pairs in a fixed order, so a
+        # reset's outcome does not depend on what the previous episode did.
+        client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
 
         self.ground_uid = client.loadURDF(
             assets.write_urdf(assets.urdf_text("ground", assets.ground_boxes(ROBOT_BASE))), useFixedBase=True
