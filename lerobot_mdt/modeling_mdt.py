@@ -427,16 +427,19 @@ class MDTPolicy(PreTrainedPolicy):
             context = fixed_context if fixed_context is not None else model.context(goal_token, obs_tokens, sigma)
             return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
 
-        schedule_options = {"rho": config.karras_rho} if config.noise_schedule == "karras" else {}
-        sigmas = get_schedule(config.noise_schedule)(
-            config.num_inference_steps, config.sigma_min, config.sigma_max, device=obs_tokens.device, **schedule_options
-        )
+        sigmas = self.inference_sigmas(obs_tokens.device)
         action_dim = config.action_feature.shape[0]
         x = torch.randn(obs_tokens.shape[0], config.chunk_size, action_dim, device=obs_tokens.device) * config.sigma_max
         sampler = get_sampler(config.sampler)
         if config.sampler == "euler_ancestral":
             return sampler(denoise, x, sigmas, eta=config.ancestral_eta)
         return sampler(denoise, x, sigmas)
+
+    def inference_sigmas(self, device: torch.device | None = None) -> Tensor:
+        """The sampling schedule: num_inference_steps noise levels from sigma_max down, then 0."""
+        c = self.config
+        options = {"rho": c.karras_rho} if c.noise_schedule == "karras" else {}
+        return get_schedule(c.noise_schedule)(c.num_inference_steps, c.sigma_min, c.sigma_max, device=device, **options)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Score matching with each sample's goal: a future frame (goal image or state) for every

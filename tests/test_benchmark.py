@@ -6,6 +6,11 @@ import pytest
 import torch
 from script_loader import load_script
 
+from gym_calvin.env_benchmark import measure_env
+from lerobot_mdt.benchmark.measure import mdt_chunk_without_reuse
+from lerobot_mdt.benchmark.policies import POLICIES, QUICK
+from lerobot_mdt.benchmark.report import compute_ratios, markdown, targets
+
 
 @pytest.fixture(scope="module")
 def bench():
@@ -59,18 +64,18 @@ def test_quick_run_writes_json_and_markdown_with_ratios(bench, tmp_path):
     assert "| mdt_code_mdt |" in table and "### Ratios" in table and report["ratios"] == ratios
 
 
-def test_mdt_without_reuse_samples_the_same_chunk(bench):
+def test_mdt_without_reuse_samples_the_same_chunk():
     """The per-step recomputation variant is the same computation as the policy's reusing sampler."""
-    policy_bench = bench.POLICIES["mdt_code_mdt"](bench.QUICK, torch.device("cpu"))
+    policy_bench = POLICIES["mdt_code_mdt"](QUICK, torch.device("cpu"))
     with torch.no_grad():
         torch.manual_seed(0)
         reused = policy_bench.policy.predict_action_chunk(policy_bench.batch)
         torch.manual_seed(0)
-        recomputed = bench.mdt_chunk_without_reuse(policy_bench.policy, policy_bench.batch)
+        recomputed = mdt_chunk_without_reuse(policy_bench.policy, policy_bench.batch)
     torch.testing.assert_close(reused, recomputed, rtol=1e-4, atol=1e-4)
 
 
-def test_targets_and_markdown_from_a_report(bench):
+def test_targets_and_markdown_from_a_report():
     report = {
         "machine": {
             "cpu": "x",
@@ -83,7 +88,9 @@ def test_targets_and_markdown_from_a_report(bench):
         "command": "python scripts/benchmark.py",
         "matmul": {"n": 8, "flops_per_s": 1e9},
         "inference": {
-            name: {
+            f"{family}_{variant}": {
+                "family": family,
+                "variant": variant,
                 "chunk_ms": ms,
                 "action_ms": ms / 10,
                 "n_action_steps": 10,
@@ -94,7 +101,11 @@ def test_targets_and_markdown_from_a_report(bench):
                 "achieved_flops_per_s": 1,
                 "fraction_of_matmul_peak": 0.5,
             }
-            for name, ms in (("mdt_code_mdt", 10.0), ("multi_task_dit_default", 200.0), ("diffusion_default", 20.0))
+            for family, variant, ms in (
+                ("mdt", "code_mdt", 10.0),
+                ("multi_task_dit", "default", 200.0),
+                ("diffusion", "default", 20.0),
+            )
         },
         "reuse": {},
         "env": {
@@ -104,9 +115,9 @@ def test_targets_and_markdown_from_a_report(bench):
             "parallel_both_cameras": [{"n_envs": 1, "env_steps_per_s": 60.0}],
         },
     }
-    report["ratios"] = bench.compute_ratios(report)
+    report["ratios"] = compute_ratios(report)
     assert report["ratios"]["multi_task_dit_default/mdt_code_mdt_per_chunk"] == pytest.approx(20.0)
-    report["targets"] = bench.targets(report)
+    report["targets"] = targets(report)
     t = report["targets"]
     assert t["mdt_code_mdt: >=10x lower chunk latency than multi_task_dit (default)"]["reached"]
     assert not t["mdt_code_mdt: >=3x lower chunk latency than diffusion (default)"]["reached"]
@@ -114,11 +125,10 @@ def test_targets_and_markdown_from_a_report(bench):
         t["gym_calvin >= 60 steps/s, both cameras"]["reached"]
         and not t["gym_calvin >= 400 steps/s, state only"]["reached"]
     )
-    assert "| state_only | 300.0 |" in bench.markdown(report)
+    assert "| state_only | 300.0 |" in markdown(report)
 
 
-def test_env_section_measures_steps_and_resets(bench):
-    assert bench.env_available() is None
-    result = bench.measure_env_steps("state", steps=2, resets=1)
+def test_env_section_measures_steps_resets_and_parts():
+    result = measure_env(obs_type="state", steps=2)
     assert result["steps_per_s"] > 0 and result["reset_ms"] > 0
-    assert callable(bench.load_env_benchmark())
+    assert {"ik", "physics", "task_check", "state_obs"} <= set(result["ms_per_step"])

@@ -1,0 +1,125 @@
+"""How fast gym_calvin's env steps and where the time goes (the library of `scripts/benchmark_env.py`
+and of the env section of `scripts/benchmark.py`).
+
+For one observation type (both cameras, static camera only, state only) `measure_env` reports env
+steps/s (end to end through `CalvinEnv.step`), the reset time, and the mean per-step time of the parts
+of a step measured one by one: IK and motor commands, 8 physics substeps, task check (lights, scene
+state, oracle), each camera, and state-observation assembly. `measure_vector_env` gives the total
+steps/s of several envs in gymnasium's AsyncVectorEnv.
+"""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from gym_calvin.env import CalvinEnv
+from gym_calvin.protocol.tasks import is_task_done
+from gym_calvin.sim.scene import SUBSTEPS
+from gym_calvin.sim.scene_obs import to_rgb_order
+
+CHAIN_INDEX = 0  # a fixed chain, so that runs are comparable
+ACTION_SCALE = 0.3  # random relative actions, small enough to keep the arm over the desk
+
+
+def _mean_ms(seconds: list[float]) -> float:
+    return 1e3 * float(np.mean(seconds))
+
+
+def measure_env(scene: str = "D", obs_type: str = "pixels_agent_pos", steps: int = 300, seed: int = 0) -> dict:
+    """Steps/s, reset time and a per-part breakdown (ms per step) for one observation type."""
+    env = CalvinEnv(scene=scene, task="long_horizon", obs_type=obs_type)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-ACTION_SCALE, ACTION_SCALE, size=(steps, 7)).astype(np.float32)
+    actions[:, 6] = np.sign(actions[:, 6])
+    try:
+        env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})  # builds the chain list once
+        reset_s = []
+        for _ in range(5):
+            start = time.perf_counter()
+            env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
+            reset_s.append(time.perf_counter() - start)
+
+        env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
+        start = time.perf_counter()
+        for action in actions:
+            _, _, terminated, _, _ = env.step(action)
+            if terminated:
+                env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
+        steps_per_s = steps / (time.perf_counter() - start)
+
+        parts = {name: [] for name in ("ik", "physics", "task_check", "state_obs", "static_camera", "gripper_camera")}
+        env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
+        start_state = env.scene_state()
+        for action in actions:
+            clock = time.perf_counter()
+            env.robot.apply_relative(action.astype(np.float64))
+            parts["ik"].append(time.perf_counter() - clock)
+            clock = time.perf_counter()
+            for _ in range(SUBSTEPS):
+                env.physics.stepSimulation()
+            parts["physics"].append(time.perf_counter() - clock)
+            clock = time.perf_counter()
+            env.tabletop.update_lights()
+            is_task_done(env.current_subtask, start_state, env.scene_state())
+            parts["task_check"].append(time.perf_counter() - clock)
+            clock = time.perf_counter()
+            env.robot.robot_obs().astype(np.float32)
+            to_rgb_order(env.scene_obs(), scene).astype(np.float32)
+            parts["state_obs"].append(time.perf_counter() - clock)
+            if obs_type != "state":
+                clock = time.perf_counter()
+                env.render_static()
+                parts["static_camera"].append(time.perf_counter() - clock)
+            if obs_type == "pixels_agent_pos":
+                clock = time.perf_counter()
+                env.render_gripper()
+                parts["gripper_camera"].append(time.perf_counter() - clock)
+    finally:
+        env.close()
+    return {
+        "scene": scene,
+        "obs_type": obs_type,
+        "steps": steps,
+        "steps_per_s": steps_per_s,
+        "reset_ms": _mean_ms(reset_s),
+        "ms_per_step": {name: _mean_ms(values) for name, values in parts.items() if values},
+    }
+
+
+OBS_TYPES = {"both_cameras": "pixels_agent_pos", "static_camera": "pixels_static", "state_only": "state"}
+
+
+def _make_env(obs_type: str):
+    def make():
+        return CalvinEnv(obs_type=obs_type)
+
+    return make
+
+
+def measure_vector_env(n_envs: int, obs_type: str, steps: int) -> dict:
+    """Total env steps/s of n_envs CalvinEnvs in gymnasium's AsyncVectorEnv (one process each)."""
+    envs = gym.vector.AsyncVectorEnv([_make_env(obs_type) for _ in range(n_envs)])
+    try:
+        envs.reset(seed=0)
+        rng = np.random.default_rng(0)
+        envs.step(rng.uniform(-1, 1, size=(n_envs, 7)).astype(np.float32))  # warm-up
+        start = time.perf_counter()
+        for _ in range(steps):
+            envs.step(rng.uniform(-1, 1, size=(n_envs, 7)).astype(np.float32))
+        seconds = time.perf_counter() - start
+    finally:
+        envs.close()
+    return {"n_envs": n_envs, "vector_steps": steps, "env_steps_per_s": n_envs * steps / seconds}
+
+
+def measure_env_section(steps: int, state_steps: int, vector_steps: int) -> dict:
+    """`measure_env` for each observation type, then 1 and 2 envs in parallel with both cameras."""
+    result = {
+        name: measure_env(obs_type=obs_type, steps=state_steps if obs_type == "state" else steps)
+        for name, obs_type in OBS_TYPES.items()
+    }
+    result["parallel_both_cameras"] = [measure_vector_env(n, "pixels_agent_pos", vector_steps) for n in (1, 2)]
+    return result

@@ -1,0 +1,135 @@
+"""Measurements of one `Bench`: inference (chunk and executed action), MDT's reuse of
+noise-independent work across denoising steps, and training steps."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from torch import Tensor
+
+from lerobot_mdt.benchmark.policies import ACTION_DIM, Bench
+from lerobot_mdt.benchmark.timing import Timer, count_flops
+from lerobot_mdt.edm import edm_denoised, get_sampler
+
+
+def measure_inference(bench: Bench, timer: Timer, repeats: int, peak_flops: float) -> dict:
+    """ms per chunk (predict_action_chunk) and per executed action (a select_action cycle: one
+    replanning, then n_action_steps - 1 calls served from the queue)."""
+    with torch.no_grad():
+        bench.reset()
+        first_s = timer.seconds(bench.select_action)  # replans: also the warm-up of the chunk
+        start = time.perf_counter()
+        for _ in range(bench.n_action_steps - 1):
+            bench.select_action()
+        timer.synchronize()
+        queued_ms = (time.perf_counter() - start) * 1e3
+        chunk = timer.time_ms(bench.predict_chunk, repeats, warmup=0, estimate_s=first_s)
+        flops = count_flops(bench.predict_chunk)
+    seconds = chunk["median_ms"] / 1e3
+    return {
+        "family": bench.family,
+        "variant": bench.variant,
+        "chunk_ms": chunk["median_ms"],
+        "chunk_samples_ms": chunk["samples_ms"],
+        "repeats": chunk["repeats"],
+        "action_ms": (chunk["median_ms"] + queued_ms) / bench.n_action_steps,
+        "queued_action_ms": queued_ms / max(1, bench.n_action_steps - 1),
+        "n_action_steps": bench.n_action_steps,
+        "chunk_size": bench.chunk_size,
+        "denoising_steps": bench.denoising_steps,
+        "params": bench.params,
+        "flops_per_chunk": flops,
+        "achieved_flops_per_s": flops / seconds,
+        "fraction_of_matmul_peak": flops / seconds / peak_flops,
+    }
+
+
+def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
+    """MDT's predict_action_chunk with nothing reused across denoising steps: the frozen towers,
+    the observation and goal tokens (text tower included) and the encoder run at every step."""
+    model, config = policy.acting_model(), policy.config
+
+    def denoise(x: Tensor, sigma: Tensor) -> Tensor:
+        cameras, states = policy._observation_inputs(batch, augment=False)
+        obs_tokens = model.observation_tokens(cameras, states)
+        policy._text_cache.clear()
+        goal_token = policy._goal_tokens(model, batch)
+        context = model.context(goal_token, obs_tokens, sigma if model.sigma_token else None)
+        return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+
+    device = next(v for v in batch.values() if isinstance(v, Tensor)).device
+    x = torch.randn(1, config.chunk_size, config.action_feature.shape[0], device=device) * config.sigma_max
+    return get_sampler(config.sampler)(denoise, x, policy.inference_sigmas(device))
+
+
+def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
+    """Chunk with reuse (the policy) vs without; the once-per-chunk work; one denoising step."""
+    policy, batch = bench.policy, bench.batch
+    model = policy.acting_model()
+    sigma = torch.full((1,), 1.0, device=timer.device)
+    x = torch.randn(1, policy.config.chunk_size, ACTION_DIM, device=timer.device)
+    state: dict = {}
+
+    def encode():
+        """The noise-independent work MDT does once per chunk."""
+        policy._text_cache.clear()
+        cameras, states = policy._observation_inputs(batch, augment=False)
+        obs_tokens = model.observation_tokens(cameras, states)
+        goal_token = policy._goal_tokens(model, batch)
+        state["obs"], state["goal"] = obs_tokens, goal_token
+        state["context"] = None if model.sigma_token else model.context(goal_token, obs_tokens, None)
+
+    def step():
+        """One denoising step given the encoded observation (the encoder too for sigma tokens)."""
+        context = state["context"]
+        if context is None:
+            context = model.context(state["goal"], state["obs"], sigma)
+        return model.denoiser_output(x, sigma, context)
+
+    with torch.no_grad():
+        encode_t = timer.time_ms(encode, repeats)
+        step_t = timer.time_ms(step, repeats)
+        with_t = timer.time_ms(bench.predict_chunk, repeats)
+        without_t = timer.time_ms(lambda: mdt_chunk_without_reuse(policy, batch), repeats)
+        without_flops = count_flops(lambda: mdt_chunk_without_reuse(policy, batch))
+    encode_ms, step_ms, chunk_ms = encode_t["median_ms"], step_t["median_ms"], with_t["median_ms"]
+    single_forward = encode_ms + step_ms
+    return {
+        "denoising_steps": policy.config.num_inference_steps,
+        "encode_once_ms": encode_ms,
+        "denoising_step_ms": step_ms,
+        "single_forward_ms": single_forward,
+        "chunk_with_reuse_ms": chunk_ms,
+        "chunk_without_reuse_ms": without_t["median_ms"],
+        "flops_without_reuse": without_flops,
+        "speedup_from_reuse": without_t["median_ms"] / chunk_ms,
+        # Target: chunk <= 2 x (one full forward = once-per-chunk encoding + one denoising step).
+        "chunk_over_single_forward": chunk_ms / single_forward,
+        # Stricter reading: chunk <= encoding + 2 denoising steps.
+        "chunk_over_encode_plus_2_steps": chunk_ms / (encode_ms + 2 * step_ms),
+        "chunk_over_one_step": chunk_ms / step_ms,
+        "encode_share_of_chunk": encode_ms / chunk_ms,
+    }
+
+
+def measure_training(bench: Bench, timer: Timer, batch_size: int, repeats: int) -> dict:
+    """ms and samples/s of forward + backward + AdamW step at `batch_size`."""
+    policy = bench.policy
+    batch = bench.train_batch(batch_size)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    policy.train()
+
+    def train_step():
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        bench.after_step()
+
+    try:
+        t = timer.time_ms(train_step, repeats, warmup=1)
+    finally:
+        policy.eval()
+        optimizer.zero_grad(set_to_none=True)
+    return {"batch_size": batch_size, "step_ms": t["median_ms"], "samples_per_s": batch_size / (t["median_ms"] / 1e3)}
