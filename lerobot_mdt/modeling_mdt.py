@@ -348,8 +348,9 @@ class MDTPolicy(PreTrainedPolicy):
                 continue
             stats = stats or {}
             dim = self.config.input_features[key].shape[0]
-            mean = torch.as_tensor(stats.get("mean", torch.zeros(dim)), dtype=torch.float32).reshape(dim)
-            std = torch.as_tensor(stats.get("std", torch.ones(dim)), dtype=torch.float32).reshape(dim)
+            # Copies: a buffer that shared memory with the dataset's stats would write into them on loading.
+            mean = torch.as_tensor(stats.get("mean", torch.zeros(dim)), dtype=torch.float32).reshape(dim).clone()
+            std = torch.as_tensor(stats.get("std", torch.ones(dim)), dtype=torch.float32).reshape(dim).clone()
             buffers[f"goal_mean_{module_name(key)}"] = mean
             buffers[f"goal_std_{module_name(key)}"] = std
         return buffers
