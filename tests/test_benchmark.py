@@ -132,3 +132,18 @@ def test_env_section_measures_steps_resets_and_parts():
     result = measure_env(obs_type="state", steps=2)
     assert result["steps_per_s"] > 0 and result["reset_ms"] > 0
     assert {"ik", "physics", "task_check", "state_obs"} <= set(result["ms_per_step"])
+
+
+def test_gpu_check_runs_at_tiny_sizes_and_writes_a_loadable_checkpoint(tmp_path):
+    from lerobot_mdt import MDTPolicy
+
+    gpu_check = load_script("gpu_check")
+    output = tmp_path / "gpu_check.json"
+    argv = ["--device", "cpu", "--quick", "--train-batch", "2", "--chunk-batch", "2", "--repeats", "1"]
+    gpu_check.main([*argv, "--output", str(output), "--save-checkpoint", str(tmp_path / "ckpt")])
+    report = json.loads(output.read_text())
+    for preset in ("paper_d", "code_mdt"):
+        row = report["presets"][preset]
+        assert row["fp32"]["samples_per_s"] > 0 and row["bf16_autocast"]["samples_per_s"] > 0
+        assert [c["batch_size"] for c in row["chunk"]] == [1, 2] and all(c["chunk_ms"] > 0 for c in row["chunk"])
+    assert MDTPolicy.from_pretrained(tmp_path / "ckpt").config.preset == "paper_d"
