@@ -508,7 +508,9 @@ class MDTPolicy(PreTrainedPolicy):
             per_sample = per_sample.index_add(0, rows, losses * (weight / total_weight) * (len(per_sample) / len(rows)))
         info["loss_score_matching"] = per_sample.mean().item()
         loss = per_sample if reduction == "none" else per_sample.mean()
-        if c.use_goal_alignment and image_aware is not None and language_aware is not None and len(idx) > 1:
+        if c.use_goal_alignment and image_aware is not None and c.goal_modalities == "both":
+            # Every rank takes part, labelled samples or not: the InfoNCE gathers across processes.
+            language_aware = image_aware[:0] if language_aware is None else language_aware
             alignment = symmetric_info_nce(language_aware, image_aware[idx], self.model.logit_scale)
             loss = loss + c.alignment_weight * alignment
             info["loss_alignment"] = alignment.item()

@@ -6,6 +6,7 @@ import math
 import os
 
 import numpy as np
+import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
@@ -107,6 +108,31 @@ def test_alignment_uses_the_negatives_of_both_ranks():
     assert abs(results[0][0] - full_batch) < 1e-5 and abs(results[1][0] - full_batch) < 1e-5
     assert abs(results[0][0] - local_only) > 1e-3
     assert results[0][1] > 0 and results[1][1] > 0
+
+
+def _uneven_rank_worker(rank: int, a: torch.Tensor, b: torch.Tensor, port: int, results) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    dist.init_process_group("gloo", rank=rank, world_size=2)
+    rows = slice(0, 3) if rank == 0 else slice(3, 3)  # rank 1 has no labelled sample this step
+    local_a = a[rows].clone().requires_grad_(True)
+    loss = symmetric_info_nce(local_a, b[rows], torch.tensor(math.log(1 / 0.07)))
+    loss.backward()
+    results[rank] = loss.item()
+    dist.destroy_process_group()
+
+
+def test_ranks_with_different_numbers_of_labelled_samples_align_over_all_of_them():
+    g = torch.Generator().manual_seed(1)
+    a, b = torch.randn(3, 8, generator=g), torch.randn(3, 8, generator=g)
+    manager = mp.Manager()
+    results = manager.dict()
+    mp.spawn(_uneven_rank_worker, args=(a, b, 29_000 + (os.getpid() + 500) % 1000, results), nprocs=2, join=True)
+    expected = symmetric_info_nce(a, b, torch.tensor(math.log(1 / 0.07))).item()
+    assert results[0] == pytest.approx(expected, abs=1e-5) and results[1] == pytest.approx(expected, abs=1e-5)
+    single = a[:1].clone().requires_grad_(True)
+    one_pair = symmetric_info_nce(single, b[:1], torch.tensor(0.0))
+    one_pair.backward()  # nothing to contrast: 0, and a backward like any other step's
+    assert one_pair.item() == 0.0 and torch.all(single.grad == 0)
 
 
 def test_key_state_goals_are_the_next_gripper_change_or_stop():

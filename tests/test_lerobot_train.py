@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
 
@@ -74,3 +75,47 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
     assert (output / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").exists()
     state = output / "checkpoints" / "000006" / "training_state" / "training_step.json"
     assert json.loads(state.read_text())["step"] == 6
+
+
+@pytest.mark.slow
+def test_two_process_training_through_accelerate_trains_one_model_with_negatives_from_both_ranks(tmp_path):
+    dataset = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, cameras=False)
+    record = tmp_path / "record"
+    record.mkdir()
+    command = [
+        str(Path(sys.executable).with_name("accelerate")),
+        "launch",
+        "--cpu",
+        "--num_processes=2",
+        "--num_machines=1",
+        "--mixed_precision=no",
+        "--dynamo_backend=no",
+        str(Path(__file__).with_name("distributed_train.py")),
+        str(record),
+        "--policy.type=mdt",
+        "--policy.preset=cpu",
+        "--policy.hidden_dim=32",
+        "--policy.n_heads=4",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--policy.device=cpu",
+        "--dataset.repo_id=local/synthetic_play",
+        f"--dataset.root={dataset}",
+        "--steps=3",
+        "--batch_size=4",
+        "--num_workers=0",
+        f"--output_dir={tmp_path / 'train'}",
+        "--wandb.enable=false",
+    ]
+    out = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-4000:]
+    weights = [torch.load(record / f"weights_rank{rank}.pt") for rank in (0, 1)]
+    assert weights[0].keys() == weights[1].keys()
+    for name, tensor in weights[0].items():
+        torch.testing.assert_close(weights[1][name], tensor, msg=name)  # DDP: one model on both ranks
+    for rank in (0, 1):
+        gathers = json.loads((record / f"gathers_rank{rank}.json").read_text())
+        assert gathers, "the alignment loss ran"
+        # Each InfoNCE view holds this rank's rows and the other rank's: negatives from both.
+        assert all(total >= local for local, total in gathers) and any(total > local for local, total in gathers)
+    assert (tmp_path / "train" / "checkpoints" / "000003" / "pretrained_model" / "model.safetensors").exists()
