@@ -1,9 +1,10 @@
 """Goal images for image-goal evaluation: the static camera's view of a state in which a task is done.
 
-`GoalImages` wraps a `CalvinEnv`: at each reset the scripted play agent performs the episode's
-(sub)tasks one after another in a second, state-only `CalvinEnv` (its own PyBullet client, so the
-evaluated simulation is never touched), and the wrapper adds the current subtask's goal image to the
-observation as `obs["pixels"]["goal"]`, a new one when a chain's subtask switches. A goal image is
+`GoalImages` wraps a `CalvinEnv`: the scripted play agent performs the episode's (sub)tasks one
+after another in a second, state-only `CalvinEnv` (its own PyBullet client, so the evaluated
+simulation is never touched), each when its subtask starts, and the wrapper adds the current
+subtask's goal image to the observation as `obs["pixels"]["goal"]`, a new one when a chain's subtask
+switches. A goal image is
 rendered at the first step at which the task's oracle fires, the frame that ends a language window
 in play data. `info["goal_reached"]` is False where the agent did not reach the goal and the image
 shows where it got to. `task_description` is "" (the goal is the image).
@@ -31,38 +32,46 @@ logger = logging.getLogger(__name__)
 
 
 class GoalRenderer:
-    """Renders goal images with the play agent in a separate, state-only env of the same scene."""
+    """Renders goal images with the play agent in a separate, state-only env of the same scene: `start`
+    from an episode's first state, then `next_goal` for each (sub)task in turn, each performed from
+    where the one before left the scene."""
 
     def __init__(self, scene: str, renderer: str):
         # Free play: the agent's tasks are checked with their own oracles.
         self._env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="state", renderer=renderer, render_mode=None)
+        self._agent: PlayAgent | None = None
+        self._rng: np.random.Generator | None = None
+
+    def start(self, scene_obs: np.ndarray, robot_obs: np.ndarray, rng: np.random.Generator) -> None:
+        """Begin an episode's goals at (scene_obs, robot_obs); the agent draws its motions from `rng`."""
+        self._rng = rng
+        self._agent = self._restore(scene_obs, robot_obs, rng)
+
+    def next_goal(self, task: str) -> tuple[np.ndarray, bool]:
+        """The goal image of `task` and whether the agent did it. A task the agent does not finish is
+        retried from the state it started in, up to `GOAL_ATTEMPTS` runs; then its image shows the
+        state the last run reached, and the next task starts from the failed task's start state."""
+        if self._agent is None:
+            raise RuntimeError("call start() before next_goal()")
+        start = (self._env.scene_obs(), self._env.robot_obs())
+        for attempt in range(GOAL_ATTEMPTS):
+            if attempt:
+                self._agent = self._restore(*start, self._rng)
+            image, done = self._perform(self._agent, task)
+            if done:
+                return image, True
+        self._agent = self._restore(*start, self._rng)  # the next task starts from where this one did
+        return image, False
 
     def render(
         self, tasks: Sequence[str], scene_obs: np.ndarray, robot_obs: np.ndarray, rng: np.random.Generator
     ) -> tuple[list[np.ndarray], list[bool]]:
-        """One goal image per task, the tasks performed one after another from (scene_obs, robot_obs).
-
-        Returns the images and whether each task was done. A task the agent does not finish is
-        retried from the state it started in, up to `GOAL_ATTEMPTS` runs; then its image shows the
-        state the last run reached, and the next task starts from the failed task's start state.
-        """
+        """Every task's goal image at once (`start`, then `next_goal` for each), and whether each was done."""
         if not tasks:
             raise ValueError("render needs at least one task")
-        agent = self._restore(scene_obs, robot_obs, rng)
-        images, reached = [], []
-        for task in tasks:
-            start = (self._env.scene_obs(), self._env.robot_obs())
-            for attempt in range(GOAL_ATTEMPTS):
-                if attempt:
-                    agent = self._restore(*start, rng)
-                image, done = self._perform(agent, task)
-                if done:
-                    break
-            else:
-                agent = self._restore(*start, rng)  # the next task starts from where this one did
-            images.append(image)
-            reached.append(done)
-        return images, reached
+        self.start(scene_obs, robot_obs, rng)
+        goals = [self.next_goal(task) for task in tasks]
+        return [image for image, _ in goals], [done for _, done in goals]
 
     def _restore(self, scene_obs: np.ndarray, robot_obs: np.ndarray, rng: np.random.Generator) -> PlayAgent:
         """Put the goal env in (scene_obs, robot_obs), let contacts form, and start a fresh agent."""
@@ -106,12 +115,8 @@ class GoalImages(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         calvin = self.env.unwrapped
         agent_rng = np.random.default_rng(int(calvin.np_random.integers(2**63)))
-        self._goals, self._reached = self._renderer.render(
-            calvin.subtasks, calvin.scene_obs(), calvin.robot_obs(), agent_rng
-        )
-        for task, reached in zip(calvin.subtasks, self._reached, strict=True):
-            if not reached:
-                logger.warning("goal image for %s (seed %s) shows a state where the task is not done", task, seed)
+        self._renderer.start(calvin.scene_obs(), calvin.robot_obs(), agent_rng)
+        self._goals, self._reached = [], []
         return self._with_goal(obs, info)
 
     def step(self, action):
@@ -120,7 +125,17 @@ class GoalImages(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _with_goal(self, obs: dict, info: dict) -> tuple[dict, dict]:
-        index = self.env.unwrapped.subtask_index()
+        """Add the current subtask's goal, rendered when that subtask starts: a chain that fails
+        early renders only the goals it reached."""
+        calvin = self.env.unwrapped
+        index = calvin.subtask_index()
+        while len(self._goals) <= index:
+            task = calvin.subtasks[len(self._goals)]
+            image, reached = self._renderer.next_goal(task)
+            if not reached:
+                logger.warning("goal image for %s shows a state where the task is not done", task)
+            self._goals.append(image)
+            self._reached.append(reached)
         obs = {**obs, "pixels": {**obs.get("pixels", {}), "goal": self._goals[index].copy()}}
         return obs, {**info, "goal_reached": self._reached[index]}
 

@@ -125,23 +125,27 @@ def test_image_goal_shows_the_task_done_and_replaces_the_instruction(closing):
     np.testing.assert_array_equal(obs["pixels"]["goal"][0], goal)
 
 
-def test_chain_goal_image_switches_with_the_subtask(monkeypatch, closing):
-    """Subtask switches show the next goal; the goals themselves come from a stub renderer here."""
+def test_chain_goal_image_switches_with_the_subtask_and_is_rendered_when_it_starts(monkeypatch, closing):
+    """Subtask switches show the next goal, rendered only then; the goals come from a stub renderer here."""
     monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
     env = closing(GoalImages(CalvinEnv(task=LONG_HORIZON, obs_type="state")))
-    rendered = []
+    started, rendered = [], []
 
-    def render(tasks, scene_obs, robot_obs, rng):
-        rendered.append((tuple(tasks), scene_obs.shape, robot_obs.shape))
-        return [np.full((200, 200, 3), k, dtype=np.uint8) for k in range(5)], [True, True, False, True, True]
+    def next_goal(task):
+        rendered.append(task)
+        k = len(rendered) - 1
+        return np.full((200, 200, 3), k, dtype=np.uint8), k != 2
 
-    monkeypatch.setattr(env._renderer, "render", render)
+    monkeypatch.setattr(env._renderer, "start", lambda scene_obs, robot_obs, rng: started.append(scene_obs.shape))
+    monkeypatch.setattr(env._renderer, "next_goal", next_goal)
     obs, info = env.reset(seed=1000)
-    assert rendered == [(get_sequences()[0][1], (24,), (15,))]
+    tasks = get_sequences()[0][1]
+    assert started == [(24,)] and rendered == [tasks[0]], "only the first subtask's goal at reset"
     assert obs["pixels"]["goal"][0, 0, 0] == 0 and info["goal_reached"]
     goals, reached = [], []
-    for _ in range(4):
+    for k in range(4):
         obs, _, _, _, info = env.step(STILL)
+        assert rendered == list(tasks[: k + 2])
         goals.append(int(obs["pixels"]["goal"][0, 0, 0]))
         reached.append(info["goal_reached"])
     assert goals == [1, 2, 3, 4] and reached == [True, False, True, True]
