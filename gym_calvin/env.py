@@ -146,6 +146,9 @@ class CalvinEnv(gym.Env):
             )
         self.observation_space = spaces.Dict(observation)
 
+        # The simulation as built, which every reset restores first: nothing of an episode's physics
+        # (velocities, the solver's cached contacts) reaches the next one (PyBullet's saveState).
+        self._built_state = self._p.saveState()
         self._chain_index = -1
         self._subtasks: tuple[str, ...] = (task,) if task in TASK_NAMES else ()
         self._needs_reset = True
@@ -279,6 +282,7 @@ class CalvinEnv(gym.Env):
             rng = scene_states.calvin_state_rng(symbolic) if self.task == LONG_HORIZON else self.np_random
             scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, rng)
         # Contacts cached from the last episode would warm-start the solver and break determinism.
+        self._p.restoreState(self._built_state)
         self._scene.park_blocks()
         self._robot.reset()
         self._p.performCollisionDetection()
