@@ -77,8 +77,8 @@ class CalvinEnv(gym.Env):
     completed subtask, terminated after 5 successes or when a subtask runs out of its 360 steps;
     `info["is_success"]` when all 5 succeed) or one of the 34 task names (a random start state in
     which the task applies, reward 1 and termination when done, at most 360 steps), or
-    "free_play" (no task, no end). Stepping after the episode ended, or before the first reset,
-    is an error: reset first.
+    "free_play" (no task, no end; without "scene_obs" it starts in one of CALVIN's start states).
+    Stepping after the episode ended, or before the first reset, is an error: reset first.
     reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
     `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
     and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
@@ -273,7 +273,10 @@ class CalvinEnv(gym.Env):
                 raise ValueError(f"chain_index must be in [0, {len(sequences)}), got {index}")
             self._chain_index = int(index)
             symbolic, self._subtasks = sequences[self._chain_index]
-        elif self.task != FREE_PLAY and "scene_obs" not in options:
+        elif self.task == FREE_PLAY and "scene_obs" not in options:
+            starts = chains.initial_states()  # free play starts in one of CALVIN's start states
+            symbolic = starts[int(self.np_random.integers(len(starts)))]
+        elif "scene_obs" not in options:
             symbolic = chains.sample_task_initial_state(self.task, self.np_random)
 
         scene_obs = options.get("scene_obs")
