@@ -14,6 +14,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 
 from gym_calvin.data.synthetic import DIRECTIONS, write_synthetic_play_dataset
 from lerobot_mdt import MDTPolicy
@@ -63,6 +64,12 @@ def test_policy_trained_with_lerobot_train_follows_state_and_language_goals(tmp_
     policy = MDTPolicy.from_pretrained(checkpoint)
     policy.eval()
     pre = PolicyProcessorPipeline.from_pretrained(checkpoint, config_filename="policy_preprocessor.json")
+    post = PolicyProcessorPipeline.from_pretrained(
+        checkpoint,
+        config_filename="policy_postprocessor.json",
+        to_transition=policy_action_to_transition,
+        to_output=transition_to_policy_action,
+    )
     dataset = LeRobotDataset("local/synthetic_play", root=root)
     episodes = range(16)
     frames = [dataset[e * 60 + 5] for e in episodes]  # early, unlabelled frames
@@ -85,6 +92,8 @@ def test_policy_trained_with_lerobot_train_follows_state_and_language_goals(tmp_
         )
     )
     by_language = policy.predict_action_chunk(pre({**batch, "task": [sentences[int(t)] for t in truth]}))
+    # The chunks are normalised actions: back to the dataset's units before reading their direction.
+    by_state, by_language = (post(chunk.flatten(0, 1)).view_as(chunk) for chunk in (by_state, by_language))
     state_accuracy = (direction_index(by_state[..., :2].mean(1)) == truth).float().mean().item()
     language_accuracy = (direction_index(by_language[..., :2].mean(1)) == truth).float().mean().item()
     print(
