@@ -1,7 +1,7 @@
-"""`lerobot-train` under `accelerate launch`, recording on every rank what the InfoNCE contrasted and
+"""`lerobot-train` in several processes, recording on every rank what the InfoNCE contrasted and
 the weights it ended with (run by tests/test_lerobot_train.py, not collected by pytest).
 
-    accelerate launch --cpu --num_processes 2 tests/distributed_train.py OUT_DIR <lerobot-train args>
+    python -m torch.distributed.run --nproc_per_node=2 tests/distributed_train.py OUT_DIR <lerobot-train args>
 """
 
 import json

@@ -78,18 +78,17 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
 
 
 @pytest.mark.slow
-def test_two_process_training_through_accelerate_trains_one_model_with_negatives_from_both_ranks(tmp_path):
+def test_two_process_training_trains_one_model_with_negatives_from_both_ranks(tmp_path):
     dataset = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, cameras=False)
     record = tmp_path / "record"
     record.mkdir()
+    # torch's launcher starts the two processes; LeRobot's Accelerator finds them (CPU: gloo).
     command = [
-        str(Path(sys.executable).with_name("accelerate")),
-        "launch",
-        "--cpu",
-        "--num_processes=2",
-        "--num_machines=1",
-        "--mixed_precision=no",
-        "--dynamo_backend=no",
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--master_port=29411",
         str(Path(__file__).with_name("distributed_train.py")),
         str(record),
         "--policy.type=mdt",
