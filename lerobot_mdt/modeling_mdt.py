@@ -403,11 +403,11 @@ class MDTPolicy(PreTrainedPolicy):
         state) drops the queued actions, as CALVIN resets the policy at every subtask."""
         goal = (
             list(batch[TASK]) if TASK in batch else None,
-            [batch[key].clone() for key in (GOAL_IMAGE, GOAL_STATE, GOAL_ENV_STATE) if key in batch],
+            [batch[key] for key in (GOAL_IMAGE, GOAL_STATE, GOAL_ENV_STATE) if key in batch],
         )
         if not same_goal(goal, self._queued_goal):
             self._action_queue.clear()
-            self._queued_goal = goal
+            self._queued_goal = (goal[0], [tensor.clone() for tensor in goal[1]])  # kept past this batch
         if not self._action_queue:
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
             self._action_queue.extend(chunk.transpose(0, 1))

@@ -13,52 +13,26 @@ at `--chunk-batch`. `--save-checkpoint DIR` also writes a random `paper_d` check
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 from pathlib import Path
 
 import torch
 
 from lerobot_mdt import make_mdt_pre_post_processors
+from lerobot_mdt.benchmark.measure import measure_training
 from lerobot_mdt.benchmark.policies import FULL, QUICK, build_mdt, mdt_bench
 from lerobot_mdt.benchmark.timing import Timer
 
 PRESETS = ("paper_d", "code_mdt")
 
 
-def autocast(device: torch.device, dtype: torch.dtype | None):
-    """bf16 autocast on `device`, or nothing for fp32."""
-    return torch.autocast(device.type, dtype=dtype) if dtype is not None else contextlib.nullcontext()
-
-
-def peak_memory_mb(device: torch.device) -> float | None:
-    return torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else None
-
-
 def training(bench, timer: Timer, batch_size: int, repeats: int, dtype: torch.dtype | None) -> dict:
-    policy = bench.policy
-    batch = bench.train_batch(batch_size)
-    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
-    policy.train()
-
-    def step():
-        with autocast(timer.device, dtype):
-            loss, _ = policy.forward(batch)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        bench.after_step()
-
+    """`measure_training`, with the peak GPU memory it took."""
     if timer.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(timer.device)
-    t = timer.time_ms(step, repeats, warmup=2)
-    policy.eval()
-    return {
-        "batch_size": batch_size,
-        "step_ms": t["median_ms"],
-        "samples_per_s": batch_size / (t["median_ms"] / 1e3),
-        "peak_memory_mb": peak_memory_mb(timer.device),
-    }
+    result = measure_training(bench, timer, batch_size, repeats, autocast_dtype=dtype)
+    peak = torch.cuda.max_memory_allocated(timer.device) / 2**20 if timer.device.type == "cuda" else None
+    return {**result, "peak_memory_mb": peak}
 
 
 def chunk_latency(bench, timer: Timer, batch_size: int, repeats: int) -> dict:

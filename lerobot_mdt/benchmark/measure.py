@@ -3,7 +3,9 @@ noise-independent work across denoising steps, and training steps."""
 
 from __future__ import annotations
 
+import contextlib
 import time
+from functools import partial
 
 import torch
 from torch import Tensor
@@ -113,15 +115,22 @@ def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
     }
 
 
-def measure_training(bench: Bench, timer: Timer, batch_size: int, repeats: int) -> dict:
-    """ms and samples/s of forward + backward + AdamW step at `batch_size`."""
+def measure_training(
+    bench: Bench, timer: Timer, batch_size: int, repeats: int, autocast_dtype: torch.dtype | None = None
+) -> dict:
+    """ms and samples/s of forward + backward + AdamW step at `batch_size`, the forward under
+    autocast to `autocast_dtype` if given."""
     policy = bench.policy
     batch = bench.train_batch(batch_size)
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
     policy.train()
+    autocast = (
+        partial(torch.autocast, timer.device.type, dtype=autocast_dtype) if autocast_dtype else contextlib.nullcontext
+    )
 
     def train_step():
-        loss, _ = policy.forward(batch)
+        with autocast():
+            loss, _ = policy.forward(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
