@@ -117,8 +117,7 @@ class CalvinEnv(gym.Env):
         self._p = PhysicsClient()
         self.renderer = renderer
         self._renderer = self._start_renderer(renderer)
-        self._robot = PandaRobot(self._p)
-        self._scene = TabletopScene(self._p, scene, self._robot.uid)
+        self._build_world()
         self._static_view = self._p.computeViewMatrix(
             STATIC_CAMERA["eye"], STATIC_CAMERA["target"], STATIC_CAMERA["up"]
         )
@@ -146,9 +145,6 @@ class CalvinEnv(gym.Env):
             )
         self.observation_space = spaces.Dict(observation)
 
-        # The simulation as built, which every reset restores first: nothing of an episode's physics
-        # (velocities, the solver's cached contacts) reaches the next one (PyBullet's saveState).
-        self._built_state = self._p.saveState()
         self._chain_index = -1
         self._subtasks: tuple[str, ...] = (task,) if task in TASK_NAMES else ()
         self._needs_reset = True
@@ -284,11 +280,10 @@ class CalvinEnv(gym.Env):
             # A chain starts where CALVIN's chain does: its slot order and yaws come from the state.
             rng = scene_states.calvin_state_rng(symbolic) if self.task == LONG_HORIZON else self.np_random
             scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, rng)
-        # Contacts cached from the last episode would warm-start the solver and break determinism.
-        self._p.restoreState(self._built_state)
-        self._scene.park_blocks()
-        self._robot.reset()
-        self._p.performCollisionDetection()
+        if self._world_used:
+            self._p.resetSimulation()
+            self._build_world()
+        self._world_used = True
         self._scene.set_scene_obs(scene_obs)
         self._reset_robot(options.get("robot_obs"), None if symbolic is None or "scene_obs" in options else symbolic)
         self._p.performCollisionDetection()
@@ -298,6 +293,17 @@ class CalvinEnv(gym.Env):
         self._subtask_start = self._scene.scene_state()
         self._needs_reset = False
         return self._observation(), self._info()
+
+    def _build_world(self):
+        """Load the robot and the scene into an empty simulation.
+
+        Every episode after the first starts in a rebuilt world: Bullet keeps contact pairs and their
+        warm-start impulses across teleports and even across restoreState, and drops stale pairs a
+        few at a time, so an episode's physics would otherwise depend on the episodes before it.
+        """
+        self._robot = PandaRobot(self._p)
+        self._scene = TabletopScene(self._p, self.scene, self._robot.uid)
+        self._world_used = False
 
     def _reset_robot(self, robot_obs, symbolic: dict | None):
         if robot_obs is not None:

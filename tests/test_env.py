@@ -223,6 +223,20 @@ def test_every_gym_id_passes_check_env(task, closing):
     check_env(env.unwrapped, skip_render_check=True)
 
 
+def test_a_step_does_not_depend_on_the_episodes_before(closing):
+    """With a block in the hand, contacts left from earlier episodes used to change the first step."""
+    env = closing(CalvinEnv(task="place_in_drawer", obs_type="state"))
+    for seed in range(123, 130):
+        env.action_space.seed(seed)
+        action = env.action_space.sample()
+        first, second = [], []
+        for steps in (first, second):
+            env.reset(seed=seed)
+            steps.append(env.step(action)[0])
+        for key in first[0]:
+            np.testing.assert_array_equal(first[0][key], second[0][key], err_msg=f"seed {seed}, {key}")
+
+
 def test_seeded_resets_and_steps_are_deterministic():
     envs = [CalvinEnv(task="lift_red_block_table", obs_type="state") for _ in range(2)]
     try:

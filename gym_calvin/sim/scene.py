@@ -42,7 +42,7 @@ LED_ON_RGBA = (0.0, 1.0, 0.0, 1.0)
 BULB_ON_RGBA = (1.0, 1.0, 0.0, 1.0)
 BLOCK_LATERAL_FRICTION = 0.7
 BLOCK_SPINNING_FRICTION = 0.001
-PARKING_HEIGHT = 5.0  # m, where blocks wait between episodes (our design)
+PARKING_HEIGHT = 5.0  # m, where blocks wait until a reset places them (our design)
 
 JOINT_PARTS = (SLIDE_DOOR, DRAWER, BUTTON, SWITCH)  # order of the joints in scene_obs
 
@@ -197,11 +197,6 @@ class TabletopScene:
             pose = scene_obs[BLOCKS_START + BLOCK_DIM * i : BLOCKS_START + BLOCK_DIM * (i + 1)].tolist()
             self._p.resetBasePositionAndOrientation(uid, pose[:3], self._p.getQuaternionFromEuler(pose[3:]))
             self._p.resetBaseVelocity(uid, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-
-    def park_blocks(self):
-        """Move the blocks apart, high above the desk, so that a collision pass drops their contacts."""
-        for i, uid in enumerate(self.block_uids.values()):
-            self._p.resetBasePositionAndOrientation(uid, (0.0, 0.0, PARKING_HEIGHT + i), (0.0, 0.0, 0.0, 1.0))
 
     def part_name(self, body: int, link: int) -> str:
         if body == self.desk_uid:
