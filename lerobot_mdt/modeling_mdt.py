@@ -19,20 +19,30 @@ import logging
 from collections import deque
 
 import torch
-import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
-from torch import Tensor, nn
+from torch import Tensor
 
+from .batch_inputs import (
+    GOAL_ENV_STATE,
+    GOAL_IMAGE,
+    GOAL_STATE,
+    TASK,
+    checked_image,
+    checked_state,
+    goal_key,
+    language_mask,
+    prepare_image,
+    same_goal,
+    select_rows,
+)
 from .configuration_mdt import MDTConfig
 from .contrastive import symmetric_info_nce
 from .edm import (
     edm_denoised,
-    edm_scalings,
     edm_training_target,
     get_sampler,
     get_schedule,
-    noise_conditioning,
     sample_truncated_log_logistic,
 )
 from .ema import ema_decay, update_ema
@@ -40,178 +50,18 @@ from .encoders import (
     ClipImageTower,
     ClipTextTower,
     FrozenEncoder,
-    ResNetImageEncoder,
     SentenceTower,
-    StateTokenizer,
-    TokenResampler,
     VoltronTower,
-    goal_projection,
-    random_shift,
 )
 from .goals import PlayGoals
-from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
-
-GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processors untouched when not features
-# A goal image travels as a camera named "goal", which is what LeRobot makes of an env's `pixels/goal`.
-GOAL_IMAGE = "observation.images.goal"
-GOAL_STATE = GOAL_PREFIX + "state"
-GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
-TASK = "task"
-
-
-def module_name(key: str) -> str:
-    """A feature key as a ModuleDict name ('observation.images.static' -> 'static')."""
-    return key.rsplit(".", 1)[-1]
-
-
-def static_camera_key(camera_keys: list[str]) -> str | None:
-    """The camera whose frames serve as goal images: the one named "static", else the first."""
-    return next((k for k in camera_keys if "static" in k), camera_keys[0] if camera_keys else None)
-
-
-def goal_key(feature_key: str) -> str:
-    """Where the goal version of a state feature travels ('observation.state' -> 'observation.goal.state')."""
-    return GOAL_PREFIX + module_name(feature_key)
-
-
-def select_rows(batch: dict, mask: Tensor) -> dict:
-    """The batch restricted to the rows where mask is True (tensors and per-sample lists alike)."""
-    n = mask.shape[0]
-    rows = mask.nonzero(as_tuple=True)[0].tolist()
-    out = {}
-    for key, value in batch.items():
-        if isinstance(value, Tensor) and value.ndim > 0 and value.shape[0] == n:
-            out[key] = value[mask]
-        elif isinstance(value, list) and len(value) == n:
-            out[key] = [value[i] for i in rows]
-        else:
-            out[key] = value
-    return out
-
-
-def same_goal(a: tuple[list[str] | None, list[Tensor]], b: tuple[list[str] | None, list[Tensor]] | None) -> bool:
-    """Whether two (instructions, goal tensors) pairs are the same goals."""
-    if b is None or a[0] != b[0] or len(a[1]) != len(b[1]):
-        return False
-    return all(x.shape == y.shape and torch.equal(x, y) for x, y in zip(a[1], b[1], strict=True))
-
-
-def count_parameters(module: nn.Module, trainable: bool) -> int:
-    return sum(p.numel() for p in module.parameters() if p.requires_grad == trainable)
-
-
-class MDTModel(nn.Module):
-    """Everything of MDT that is trained: observation/goal token heads, encoder, decoder, alignment head."""
-
-    def __init__(
-        self,
-        config: MDTConfig,
-        camera_dims: dict[str, int | None],
-        state_dims: dict[str, int],
-        language_dim: int,
-        image_goal_dim: int | None,
-        action_dim: int,
-    ):
-        super().__init__()
-        d = config.hidden_dim
-        self.config = config
-        static_key = static_camera_key(list(camera_dims))
-        self.static_camera = None if static_key is None else module_name(static_key)
-
-        self.camera_tokens = nn.ModuleDict()
-        n_obs_tokens = 0
-        # The goal-aware token aligned across goals: the static camera's first output token (the
-        # code's choice), wherever the dataset lists that camera; without cameras the first state's.
-        self.aligned_obs_token = 0
-        for key, tower_dim in camera_dims.items():
-            if key == static_key:
-                self.aligned_obs_token = n_obs_tokens
-            if config.vision_encoder == "resnet18":
-                head, n = ResNetImageEncoder(d, config.resnet_group_size), 1
-            elif config.vision_encoder == "voltron":
-                head, n = TokenResampler(tower_dim, d, config.voltron_n_latents), config.voltron_n_latents
-            else:
-                head, n = nn.Linear(tower_dim, d), 1
-            self.camera_tokens[module_name(key)] = head
-            n_obs_tokens += n
-        self.state_tokens = nn.ModuleDict({module_name(k): StateTokenizer(dim, d) for k, dim in state_dims.items()})
-        n_obs_tokens += len(state_dims)
-        self.n_obs_tokens = n_obs_tokens
-
-        self.language_goal = goal_projection(language_dim, d, config.goal_projection)
-        # A ResNet goal image goes through the static camera's own encoder (one token already).
-        self.image_goal = goal_projection(image_goal_dim, d, config.goal_projection) if image_goal_dim else None
-
-        self.sigma_embedding = SigmaEmbedding(d, hidden_mult=config.sigma_embedding_mult)
-        self.sigma_token = config.sigma_conditioning == "token"
-        self.n_context_tokens = 1 + int(self.sigma_token) + n_obs_tokens
-        self.context_pos = nn.Parameter(torch.zeros(1, self.n_context_tokens, d))
-        self.embed_dropout = nn.Dropout(config.embed_dropout)
-        dropouts = dict(
-            attn_dropout=config.attn_dropout, resid_dropout=config.resid_dropout, mlp_dropout=config.mlp_dropout
-        )
-        self.encoder = TransformerEncoder(d, config.n_encoder_layers, config.n_heads, **dropouts)
-        self.action_in = nn.Linear(action_dim, d)
-        self.action_pos = nn.Parameter(torch.zeros(1, config.chunk_size, d)) if config.action_positions else None
-        self.decoder = TransformerDecoder(
-            d,
-            config.n_decoder_layers,
-            config.n_heads,
-            **dropouts,
-            adaln=not self.sigma_token,
-            causal_cross_attention=config.causal_cross_attention,
-        )
-        self.action_out = nn.Linear(d, action_dim)
-        if config.use_goal_alignment:
-            self.alignment_head = nn.Linear(d, config.alignment_projection_dim)
-            self.logit_scale = nn.Parameter(torch.tensor(config.alignment_init_logit_scale))
-        for module in (self.language_goal, self.image_goal, self.sigma_embedding, self.action_in, self.action_out):
-            if module is not None:
-                init_weights(module)
-        for head in (*self.state_tokens.values(), *self.camera_tokens.values()):
-            if not isinstance(head, ResNetImageEncoder):
-                init_weights(head)
-        nn.init.normal_(self.context_pos, std=0.02)
-        if self.action_pos is not None:
-            nn.init.normal_(self.action_pos, std=0.02)
-
-    def observation_tokens(self, cameras: dict[str, Tensor], states: dict[str, Tensor]) -> Tensor:
-        tokens = [self.camera_tokens[name](x) for name, x in cameras.items()]
-        tokens += [self.state_tokens[name](x) for name, x in states.items()]
-        return torch.cat(tokens, dim=1)
-
-    def language_goal_token(self, embedding: Tensor) -> Tensor:
-        return self.language_goal(embedding).unsqueeze(1)
-
-    def image_goal_token(self, goal: Tensor) -> Tensor:
-        """goal: a frozen goal-image embedding or a goal state (B, E), or a raw goal image (B, 3, H, W)."""
-        if self.image_goal is None:
-            return self.camera_tokens[self.static_camera](goal)
-        return self.image_goal(goal).unsqueeze(1)
-
-    def context(self, goal_token: Tensor, obs_tokens: Tensor, sigma: Tensor | None) -> Tensor:
-        """Encoder output over [goal, (sigma), observations]; sigma only in the paper's token variant."""
-        parts = [goal_token]
-        if self.sigma_token:
-            parts.append(self.sigma_embedding(noise_conditioning(sigma)).unsqueeze(1))
-        parts.append(obs_tokens)
-        return self.encoder(self.embed_dropout(torch.cat(parts, dim=1) + self.context_pos))
-
-    def goal_aware_token(self, context: Tensor) -> Tensor:
-        """The encoder output at the aligned observation token, projected for the InfoNCE."""
-        return self.alignment_head(context[:, 1 + int(self.sigma_token) + self.aligned_obs_token])
-
-    def denoiser_output(self, x_noisy: Tensor, sigma: Tensor, context: Tensor) -> Tensor:
-        """F(c_in x, sigma): the network that EDM's preconditioning wraps."""
-        _, _, c_in = edm_scalings(sigma, self.config.sigma_data)
-        tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1))
-        if self.action_pos is not None:
-            tokens = tokens + self.action_pos[:, : x_noisy.shape[1]]
-        cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
-        return self.action_out(self.decoder(self.embed_dropout(tokens), context, cond))
+from .model_mdt import MDTModel, count_parameters, module_name, static_camera_key
 
 
 class MDTPolicy(PreTrainedPolicy):
+    """LeRobot's policy interface for MDT: the frozen towers, the EMA copy, training (`forward`) and
+    acting (`select_action`). One class, as LeRobot's in-tree policies are, so it is longer than
+    our other classes; the network is `MDTModel` and the batch checks live in `batch_inputs`."""
+
     config_class = MDTConfig
     name = "mdt"
 
@@ -451,7 +301,7 @@ class MDTPolicy(PreTrainedPolicy):
         actions = batch[ACTION]
         if not torch.isfinite(actions).all():
             raise ValueError("the batch's 'action' contains NaN or inf values")
-        has_language = self._language_mask(batch, actions.shape[0], actions.device)
+        has_language = language_mask(batch, actions.shape[0], actions.device)
         if c.goal_modalities == "vision_only":
             has_language = torch.zeros_like(has_language)
         if c.goal_modalities == "language_only":
@@ -539,8 +389,8 @@ class MDTPolicy(PreTrainedPolicy):
     ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         cameras = {}
         for key in self.camera_keys:
-            images = self._checked_image(batch, key)
-            images = self._prepare_image(images, key, augment)
+            images = checked_image(batch, key, self.config, self.camera_keys)
+            images = prepare_image(images, key, self.config, augment and self.training)
             if self.vision_tower is not None:
                 with torch.no_grad():
                     images = self.vision_tower(images)
@@ -549,50 +399,8 @@ class MDTPolicy(PreTrainedPolicy):
             cameras[module_name(key)] = images
         states = {}
         for key in self.state_keys:
-            if key not in batch:
-                raise ValueError(f"the batch lacks the state feature {key!r} that this MDT policy uses")
-            state = batch[key].flatten(1) if batch[key].ndim > 2 else batch[key]
-            expected = self.config.input_features[key].shape[0]
-            if state.shape[-1] != expected:
-                raise ValueError(
-                    f"{key!r} has {state.shape[-1]} values per sample; this MDT policy was built for {expected}"
-                )
-            if not torch.isfinite(state).all():
-                raise ValueError(f"{key!r} contains NaN or inf values")
-            states[module_name(key)] = state
+            states[module_name(key)] = checked_state(batch, key, self.config)
         return cameras, states
-
-    def _checked_image(self, batch: dict[str, Tensor], key: str) -> Tensor:
-        if key not in batch:
-            raise ValueError(
-                f"the batch lacks camera {key!r}; this MDT policy uses {self.camera_keys} "
-                f"(batch keys: {sorted(k for k in batch if k.startswith('observation.'))})"
-            )
-        images = batch[key]
-        if images.ndim == 5:  # (B, n_obs_steps=1, C, H, W)
-            images = images[:, -1]
-        expected = tuple(self.config.input_features[key].shape)
-        if images.ndim != 4 or tuple(images.shape[1:]) != expected:
-            raise ValueError(f"camera {key!r} has shape {tuple(images.shape[1:])}, expected {expected} (C, H, W)")
-        return images
-
-    def _prepare_image(self, images: Tensor, key: str, augment: bool) -> Tensor:
-        c = self.config
-        is_gripper = "gripper" in key
-        size = c.gripper_image_size if is_gripper else c.static_image_size
-        if images.shape[-1] != size or images.shape[-2] != size:
-            images = F.interpolate(images, size=(size, size), mode="bilinear", align_corners=False)
-        if augment and self.training:
-            images = random_shift(images, c.gripper_shift_pad if is_gripper else c.static_shift_pad)
-        return images
-
-    def _language_mask(self, batch: dict, batch_size: int, device: torch.device) -> Tensor:
-        tasks = batch.get(TASK)
-        if tasks is None:
-            return torch.zeros(batch_size, dtype=torch.bool, device=device)
-        if isinstance(tasks, str):
-            tasks = [tasks] * batch_size
-        return torch.tensor([bool(t.strip()) for t in tasks], dtype=torch.bool, device=device)
 
     def _has_image_goal(self, batch: dict) -> bool:
         if self.config.goal_image_encoder == "state":
@@ -616,7 +424,7 @@ class MDTPolicy(PreTrainedPolicy):
         if self.goal_image_tower is not None:
             with torch.no_grad():
                 return self.goal_image_tower(goal)
-        return self._prepare_image(goal, static_camera_key(self.camera_keys), augment)
+        return prepare_image(goal, static_camera_key(self.camera_keys), self.config, augment and self.training)
 
     def _text_embeddings(self, batch: dict, rows: Tensor) -> Tensor:
         """Frozen text embeddings of the given rows, cached per sentence (the tower never changes)."""
@@ -641,7 +449,7 @@ class MDTPolicy(PreTrainedPolicy):
         """Per-sample goal token for inference: language where 'task' is non-empty, else the goal image/state."""
         any_input = next(v for v in batch.values() if isinstance(v, Tensor))
         batch_size = batch[self.camera_keys[0]].shape[0] if self.camera_keys else batch[self.state_keys[0]].shape[0]
-        has_language = self._language_mask(batch, batch_size, any_input.device)
+        has_language = language_mask(batch, batch_size, any_input.device)
         if not has_language.all() and not self._has_image_goal(batch) and GOAL_IMAGE in batch:
             raise ValueError(
                 "this MDT policy takes goal states (goal_image_encoder='state'), not the goal image in the "

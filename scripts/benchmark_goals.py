@@ -24,7 +24,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt import MDTConfig, MDTPolicy, make_mdt_pre_post_processors
-from lerobot_mdt.modeling_mdt import GOAL_IMAGE, goal_key
+from lerobot_mdt.batch_inputs import GOAL_IMAGE, goal_key
 
 REPO_ID = "local/synthetic_play"
 BASELINE_OFFSET = 40  # frames: the mean of the code's rule (10 + w, w in [21, 50]) is about 38

@@ -14,7 +14,7 @@ from lerobot.processor.converters import policy_action_to_transition, transition
 from policy_helpers import GRIPPER, STATIC, features, raw_batch, tiny_config, tiny_policy
 
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
-from lerobot_mdt.modeling_mdt import MDTModel
+from lerobot_mdt.model_mdt import MDTModel
 
 ALL_PRESETS = sorted(PRESETS)
 

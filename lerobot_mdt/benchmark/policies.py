@@ -25,7 +25,7 @@ from lerobot.utils.constants import OBS_IMAGES
 from torch import Tensor, nn
 
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy, make_mdt_pre_post_processors
-from lerobot_mdt.modeling_mdt import GOAL_ENV_STATE, GOAL_IMAGE, GOAL_STATE
+from lerobot_mdt.batch_inputs import GOAL_ENV_STATE, GOAL_IMAGE, GOAL_STATE
 
 STATIC = "observation.images.static"
 GRIPPER = "observation.images.gripper"
