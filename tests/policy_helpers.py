@@ -6,26 +6,25 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_mdt import MDTConfig, MDTPolicy, make_mdt_pre_post_processors
+from lerobot_mdt.benchmark.policies import TINY_MDT
 
 STATIC = "observation.images.static"
 GRIPPER = "observation.images.gripper"
 TASKS = ["open the drawer", "", "press the button", ""]
 
-# Small sizes for every preset; the preset still selects the architecture variant.
-TINY = dict(
-    hidden_dim=32,
-    n_heads=4,
-    n_encoder_layers=1,
-    n_decoder_layers=1,
-    alignment_projection_dim=16,
-    clip_text_model="MDT-Tiny-CLIP",
-    clip_goal_image_model="MDT-Tiny-CLIP",
-    clip_vision_model="MDT-Tiny-CLIP",
-    clip_pretrained=None,
-    static_image_size=64,
-    gripper_image_size=32,
-    device="cpu",
-)
+# Small random towers (no download) on the CPU, at the benchmark's tiny sizes.
+TINY = {**TINY_MDT, "clip_pretrained": None, "device": "cpu"}
+
+
+def tiny_policy_args(preset: str) -> list[str]:
+    """`lerobot-train` arguments for a tiny MDT of `preset` (its language tower stays the preset's)."""
+    sizes = ("hidden_dim", "n_heads", "n_encoder_layers", "n_decoder_layers", "static_image_size", "gripper_image_size")
+    return [
+        "--policy.type=mdt",
+        f"--policy.preset={preset}",
+        *(f"--policy.{name}={TINY[name]}" for name in sizes),
+        "--policy.device=cpu",
+    ]
 
 
 def features(cameras: bool = True) -> dict[str, PolicyFeature]:

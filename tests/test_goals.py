@@ -85,50 +85,45 @@ def test_symmetric_info_nce_equals_its_closed_form():
     assert abs(symmetric_info_nce(a, b, logit_scale).item() - expected) < 1e-5
 
 
-def _two_rank_worker(rank: int, a: torch.Tensor, b: torch.Tensor, port: int, results) -> None:
+LOGIT_SCALE = math.log(1 / 0.07)
+
+
+def _info_nce_rank(rank: int, a: torch.Tensor, b: torch.Tensor, rows: list[slice], port: int, results) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
     dist.init_process_group("gloo", rank=rank, world_size=2)
-    half = a.shape[0] // 2
-    local_a = a[rank * half : (rank + 1) * half].clone().requires_grad_(True)
-    loss = symmetric_info_nce(local_a, b[rank * half : (rank + 1) * half], torch.tensor(math.log(1 / 0.07)))
+    local_a = a[rows[rank]].clone().requires_grad_(True)
+    loss = symmetric_info_nce(local_a, b[rows[rank]], torch.tensor(LOGIT_SCALE))
     loss.backward()
     results[rank] = (loss.item(), local_a.grad.abs().sum().item())
     dist.destroy_process_group()
 
 
+def info_nce_on_two_ranks(a: torch.Tensor, b: torch.Tensor, rows: list[slice], port_offset: int) -> dict:
+    """(loss, summed |grad|) of each of two gloo processes that hold rows[rank] of the pairs."""
+    results = mp.Manager().dict()
+    port = 29_000 + (os.getpid() + port_offset) % 1000
+    mp.spawn(_info_nce_rank, args=(a, b, rows, port, results), nprocs=2, join=True)
+    return dict(results)
+
+
 def test_alignment_uses_the_negatives_of_both_ranks():
     g = torch.Generator().manual_seed(0)
     a, b = torch.randn(6, 8, generator=g), torch.randn(6, 8, generator=g)
-    manager = mp.Manager()
-    results = manager.dict()
-    port = 29_000 + os.getpid() % 1000
-    mp.spawn(_two_rank_worker, args=(a, b, port, results), nprocs=2, join=True)
-    full_batch = symmetric_info_nce(a, b, torch.tensor(math.log(1 / 0.07))).item()
-    local_only = symmetric_info_nce(a[:3], b[:3], torch.tensor(math.log(1 / 0.07))).item()
+    results = info_nce_on_two_ranks(a, b, [slice(0, 3), slice(3, 6)], port_offset=0)
+    full_batch = symmetric_info_nce(a, b, torch.tensor(LOGIT_SCALE)).item()
+    local_only = symmetric_info_nce(a[:3], b[:3], torch.tensor(LOGIT_SCALE)).item()
     assert abs(results[0][0] - full_batch) < 1e-5 and abs(results[1][0] - full_batch) < 1e-5
     assert abs(results[0][0] - local_only) > 1e-3
     assert results[0][1] > 0 and results[1][1] > 0
 
 
-def _uneven_rank_worker(rank: int, a: torch.Tensor, b: torch.Tensor, port: int, results) -> None:
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    dist.init_process_group("gloo", rank=rank, world_size=2)
-    rows = slice(0, 3) if rank == 0 else slice(3, 3)  # rank 1 has no labelled sample this step
-    local_a = a[rows].clone().requires_grad_(True)
-    loss = symmetric_info_nce(local_a, b[rows], torch.tensor(math.log(1 / 0.07)))
-    loss.backward()
-    results[rank] = loss.item()
-    dist.destroy_process_group()
-
-
 def test_ranks_with_different_numbers_of_labelled_samples_align_over_all_of_them():
     g = torch.Generator().manual_seed(1)
     a, b = torch.randn(3, 8, generator=g), torch.randn(3, 8, generator=g)
-    manager = mp.Manager()
-    results = manager.dict()
-    mp.spawn(_uneven_rank_worker, args=(a, b, 29_000 + (os.getpid() + 500) % 1000, results), nprocs=2, join=True)
-    expected = symmetric_info_nce(a, b, torch.tensor(math.log(1 / 0.07))).item()
-    assert results[0] == pytest.approx(expected, abs=1e-5) and results[1] == pytest.approx(expected, abs=1e-5)
+    # Rank 1 has no labelled sample this step.
+    results = info_nce_on_two_ranks(a, b, [slice(0, 3), slice(3, 3)], port_offset=500)
+    expected = symmetric_info_nce(a, b, torch.tensor(LOGIT_SCALE)).item()
+    assert results[0][0] == pytest.approx(expected, abs=1e-5) and results[1][0] == pytest.approx(expected, abs=1e-5)
     single = a[:1].clone().requires_grad_(True)
     one_pair = symmetric_info_nce(single, b[:1], torch.tensor(0.0))
     one_pair.backward()  # nothing to contrast: 0, and a backward like any other step's

@@ -10,21 +10,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from policy_helpers import tiny_policy_args
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
-TINY_POLICY = [
-    "--policy.type=mdt",
-    "--policy.preset=cpu_image",
-    "--policy.hidden_dim=32",
-    "--policy.n_heads=4",
-    "--policy.n_encoder_layers=1",
-    "--policy.n_decoder_layers=1",
-    "--policy.static_image_size=64",
-    "--policy.gripper_image_size=32",
-    "--policy.device=cpu",
-]
+TINY_POLICY = tiny_policy_args("cpu_image")
 
 
 def run(args: list[str], cwd: Path) -> str:

@@ -156,7 +156,7 @@ def test_place_fires_when_the_held_block_is_released_on_target(color, task, part
 
 
 @pytest.mark.parametrize("color", BLOCK_COLORS)
-def test_push_into_drawer_needs_a_free_block_going_desk_to_drawer(color):
+def test_push_into_drawer_needs_a_block_going_from_the_desk_alone_into_the_drawer(color):
     start = with_block(scene(), color, contacts=[DESK])
     assert is_task_done("push_into_drawer", start, with_block(start, color, contacts=[DRAWER]))
     assert not is_task_done(
@@ -164,7 +164,8 @@ def test_push_into_drawer_needs_a_free_block_going_desk_to_drawer(color):
         with_block(start, color, contacts=[DESK, ROBOT]),
         with_block(start, color, contacts=[DRAWER]),
     )
-    assert not is_task_done("push_into_drawer", start, with_block(start, color, contacts=[DRAWER, ROBOT]))
+    # As in CALVIN, whose end check of the robot never fails: the hand may still touch the block.
+    assert is_task_done("push_into_drawer", start, with_block(start, color, contacts=[DRAWER, ROBOT]))
     other = next(c for c in BLOCK_COLORS if c != color)
     assert not is_task_done(
         "push_into_drawer",

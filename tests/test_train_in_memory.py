@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from policy_helpers import tiny_policy_args
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt.train_in_memory import InMemoryStateDataset
@@ -67,13 +68,7 @@ def logged_losses(log: str) -> list[str]:
 def test_training_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
     root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, cameras=False)
     args = [
-        "--policy.type=mdt",
-        "--policy.preset=cpu",
-        "--policy.hidden_dim=32",
-        "--policy.n_heads=4",
-        "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1",
-        "--policy.device=cpu",
+        *tiny_policy_args("cpu"),
         "--dataset.repo_id=local/synthetic_play",
         f"--dataset.root={root}",
         "--steps=4",

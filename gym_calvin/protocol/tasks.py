@@ -10,6 +10,11 @@ Two differences from CALVIN follow from what a `SceneState` holds:
   block while also touching the desk still counts as holding exactly one block.
 - CALVIN's `stack_block`/`unstack_block` also bound the angular velocity; a `SceneState` carries
   only the linear one.
+- Contacts: CALVIN reads the solver's contact points of the last physics step; a `SceneState`'s
+  are the parts within 1 mm by a geometric query (`TabletopScene.touching`). After a reset, whose
+  world is freshly built, the solver has contact points only from the second physics step on, so
+  the start snapshot could not be taken from them. Tasks whose end is a release (place, stack,
+  unstack, lift from the slider) can succeed a few steps later here than in CALVIN.
 """
 
 from __future__ import annotations
@@ -137,11 +142,10 @@ def place_block(start: SceneState, now: SceneState, *, surface: str) -> bool:
 
 
 def push_into_drawer(start: SceneState, now: SceneState) -> bool:
-    """Some block went from lying on the desk alone into the drawer without the robot touching it
-    at either end."""
+    """Some block went from lying on the desk alone into the drawer. CALVIN's robot check compares the
+    robot's id with (body, link) pairs and so never fails: the robot may still touch the block."""
     for color in start.blocks:
-        contacts_start, contacts_now = start.blocks[color].contacts, now.blocks[color].contacts
-        if ROBOT not in contacts_start | contacts_now and contacts_start == {DESK} and DRAWER in contacts_now:
+        if start.blocks[color].contacts == {DESK} and DRAWER in now.blocks[color].contacts:
             return True
     return False
 

@@ -80,21 +80,24 @@ CLIP_B16_TEXT = dict(
 
 FULL = Sizes(clip_vision=CLIP_B16_VISION, clip_text=CLIP_B16_TEXT, mtdit_overrides={"image_resize_shape": (224, 224)})
 
+# The smallest MDT of every preset (the preset still selects the variant): quick benchmarks and tests.
+TINY_MDT = dict(
+    hidden_dim=32,
+    n_heads=4,
+    n_encoder_layers=1,
+    n_decoder_layers=1,
+    alignment_projection_dim=16,
+    clip_text_model="MDT-Tiny-CLIP",
+    clip_goal_image_model="MDT-Tiny-CLIP",
+    clip_vision_model="MDT-Tiny-CLIP",
+    static_image_size=64,
+    gripper_image_size=32,
+)
+
 QUICK = Sizes(
     static=64,
     gripper=32,
-    mdt_overrides=dict(
-        hidden_dim=32,
-        n_heads=4,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        alignment_projection_dim=16,
-        clip_text_model="MDT-Tiny-CLIP",
-        clip_goal_image_model="MDT-Tiny-CLIP",
-        clip_vision_model="MDT-Tiny-CLIP",
-        static_image_size=64,
-        gripper_image_size=32,
-    ),
+    mdt_overrides=TINY_MDT,
     diffusion_overrides=dict(
         down_dims=(16, 32), spatial_softmax_num_keypoints=4, diffusion_step_embed_dim=8, horizon=16, n_action_steps=8
     ),
