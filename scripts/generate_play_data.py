@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.play.generate import CALVIN_D_WINDOWS_PER_FRAME, DEFAULT_EPISODE_LENGTH, generate
 from gym_calvin.sim.assets import SCENES
 
@@ -30,6 +31,12 @@ def main(argv: list[str] | None = None) -> None:
         default=CALVIN_D_WINDOWS_PER_FRAME,
         help="expected language windows per frame (default: CALVIN D's 5124/512077)",
     )
+    parser.add_argument(
+        "--language-windows",
+        choices=LANGUAGE_WINDOWS,
+        default="attempt",
+        help="what a completed task's window covers: the agent's whole attempt, or CALVIN's last 64 frames",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--state-only", action="store_true", help="no cameras: state, env state and actions only")
     parser.add_argument("--workers", type=int, default=1, help="processes generating episodes")
@@ -44,6 +51,7 @@ def main(argv: list[str] | None = None) -> None:
             num_episodes=args.num_episodes,
             episode_length=args.episode_length,
             labelled_fraction=args.labelled_fraction,
+            language_windows=args.language_windows,
             seed=args.seed,
             cameras=not args.state_only,
             workers=args.workers,

@@ -8,6 +8,7 @@ from gym_calvin.data.dataset import ACTION
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play import plans
 from gym_calvin.play.agent import (
+    WINDOW_LENGTH,
     PlayAgent,
     applicable_tasks,
     perform,
@@ -99,6 +100,22 @@ def test_play_episode_draws_tasks_by_their_weights():
     weights = {task: 1e-12 for task in TASK_NAMES} | {task: 1.0 for task in lights}
     episode = play_episode("D", 400, 3, cameras=False, task_weights=weights)
     assert len(episode.attempts) >= 2 and {task for task, _ in episode.attempts} <= lights
+
+
+def test_language_windows_span_the_attempt_or_calvins_64_frames():
+    attempt = play_episode("D", 600, 5, cameras=False)
+    calvin = play_episode("D", 600, 5, cameras=False, language_windows="calvin")
+    assert attempt.completed == calvin.completed and len(attempt.windows) >= 2
+    previous_end = -1
+    for whole, last in zip(attempt.windows, calvin.windows, strict=True):
+        assert (whole.end, whole.sentence) == (last.end, last.sentence)
+        assert last.end - last.start + 1 == min(WINDOW_LENGTH, last.end + 1)
+        # The whole attempt (it starts after the previous one ended), or CALVIN's window where longer.
+        assert whole.start == last.start or previous_end < whole.start < last.start
+        previous_end = whole.end
+    assert any(whole.start < last.start for whole, last in zip(attempt.windows, calvin.windows, strict=True))
+    with pytest.raises(ValueError, match="language_windows"):
+        play_episode("D", 10, 5, cameras=False, language_windows="all")
 
 
 def test_play_statistics_count_every_attempt_of_the_play_episodes():

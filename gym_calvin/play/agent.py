@@ -49,6 +49,11 @@ from gym_calvin.sim.state import BLOCK_COLORS
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
 WINDOW_LENGTH = 64  # CALVIN lang_annotations: windows of nominally 64 frames, end inclusive
+# What a completed task's language window covers: "attempt", every frame of the agent's attempt (its
+# motion from where the previous task left the hand) and at least CALVIN's 64 frames; "calvin",
+# CALVIN's last 64 frames up to the completion. The agent takes longer than CALVIN's human operators
+# (up to ~140 frames), so 64-frame windows would leave the start of its longer motions unlabelled.
+LANGUAGE_WINDOWS = ("attempt", "calvin")
 
 
 class PlayAgent(Hand):
@@ -194,13 +199,21 @@ def _open_tasks(symbolic: dict) -> list[str]:
 
 
 def play_episode(
-    scene: str, length: int, seed, cameras: bool, task_weights: dict[str, float] | None = None
+    scene: str,
+    length: int,
+    seed,
+    cameras: bool,
+    task_weights: dict[str, float] | None = None,
+    language_windows: str = "attempt",
 ) -> PlayEpisode:
     """Record one play episode of at most `length` frames: the task attempts that fit whole (fewer
     if no task applies any more), or the first `length` frames if not even one fits. Each next task
     is drawn among those the agent can do, uniformly or in proportion to `task_weights` (positive;
     1 for a task it leaves out). Every completed task gets a window with a random training
-    paraphrase; which of them a dataset keeps is the generator's choice (scripts/generate_play_data.py)."""
+    paraphrase over `language_windows` (LANGUAGE_WINDOWS); which of them a dataset keeps is the
+    generator's choice (scripts/generate_play_data.py)."""
+    if language_windows not in LANGUAGE_WINDOWS:
+        raise ValueError(f"language_windows must be one of {LANGUAGE_WINDOWS}, got {language_windows!r}")
     rng = np.random.default_rng(seed)
     env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="pixels_agent_pos" if cameras else "state")
     try:
@@ -223,6 +236,7 @@ def play_episode(
                 columns[GRIPPER_IMAGE].append(obs["pixels"]["gripper"])
 
         completed, attempts, ends = [], [], []  # ends: the frame after each attempt
+        attempt_start: dict[int, int] = {}  # completion frame -> the first frame of its attempt
         while len(columns[ACTION]) < length:
             tasks = [task for task in play_tasks(symbolic_state(env.scene_state(), scene)) if agent.feasible(task)]
             if not tasks:
@@ -240,6 +254,7 @@ def play_episode(
             # The observation after the completing step is the first that shows the task done.
             if result.done_at is not None:
                 completed.append((first + result.done_at + 1, task))
+                attempt_start[completed[-1][0]] = first
         whole = sum(end <= length for end in ends)
         num_frames = ends[whole - 1] if whole else min(length, len(columns[ACTION]))
         attempts = attempts[:whole] if whole else attempts
@@ -251,7 +266,10 @@ def play_episode(
     for end, task in completed:
         sentences = TRAIN_SENTENCES[task]
         sentence = sentences[int(rng.integers(len(sentences)))]
-        windows.append(LanguageWindow(max(0, end - WINDOW_LENGTH + 1), end, task, sentence))
+        start = max(0, end - WINDOW_LENGTH + 1)
+        if language_windows == "attempt":
+            start = min(start, attempt_start[end])
+        windows.append(LanguageWindow(start, end, task, sentence))
     return PlayEpisode(frames, windows, completed, attempts)
 
 

@@ -7,15 +7,16 @@ scene_obs with the blocks as red, blue, pink (observation.environment_state), CA
 rel_actions (action, exactly what the env executed) and the absolute tool-pose action
 (absolute_action), plus the static and gripper images unless `cameras` is False.
 
-Sparse language as in CALVIN: a completed task can get a 64-frame window ending at the first
-frame that shows it done, labelled with a random training paraphrase. The generator keeps the
-windows written at f per frame written (`labelled_fraction`, default CALVIN D's 5,124 windows over
-512,077 frames): after each episode it labels as many of the episode's completions, chosen at
-random, as that running count asks for (allowed to run up to 5,000 frames' worth ahead while that
-many frames are still to come, so that a burst of completions is not lost to a later lull), or every
-one when the agent has completed fewer. To balance the tasks as CALVIN's windows are, the play loop
-draws each next task with weights that favour the tasks completed least so far (updated between
-rounds of 8 episodes).
+Sparse language as in CALVIN: a completed task can get a window ending at the first frame that
+shows it done, labelled with a random training paraphrase; the window spans the agent's whole
+attempt and at least CALVIN's 64 frames, or CALVIN's 64 frames only with `language_windows="calvin"`
+(`play.agent.LANGUAGE_WINDOWS`). The generator keeps the windows written at f per frame written
+(`labelled_fraction`, default CALVIN D's 5,124 windows over 512,077 frames): after each episode it
+labels as many of the episode's completions, chosen at random, as that running count asks for
+(allowed to run up to 5,000 frames' worth ahead while that many frames are still to come, so that a
+burst of completions is not lost to a later lull), or every one when the agent has completed fewer.
+To balance the tasks as CALVIN's windows are, the play loop draws each next task with weights that
+favour the tasks completed least so far (updated between rounds of 8 episodes).
 
 Writing is all or nothing (`PlayDatasetWriter`): an interrupted run leaves no dataset at
 `output_root`, and re-running starts again from scratch (the data is the same for the same seed
@@ -33,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gym_calvin.data.dataset import LanguageWindow, PlayDatasetWriter
-from gym_calvin.play.agent import play_episode_job
+from gym_calvin.play.agent import LANGUAGE_WINDOWS, play_episode_job
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
 
@@ -60,6 +61,7 @@ def generate(
     num_episodes: int | None = None,
     episode_length: int = DEFAULT_EPISODE_LENGTH,
     labelled_fraction: float = CALVIN_D_WINDOWS_PER_FRAME,
+    language_windows: str = "attempt",
     seed: int = 0,
     cameras: bool = True,
     workers: int = 1,
@@ -79,6 +81,8 @@ def generate(
         raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
     if not 0.0 <= labelled_fraction <= 1.0:
         raise ValueError(f"labelled_fraction (windows per frame) must be in [0, 1], got {labelled_fraction}")
+    if language_windows not in LANGUAGE_WINDOWS:
+        raise ValueError(f"language_windows must be one of {LANGUAGE_WINDOWS}, got {language_windows!r}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
 
@@ -103,7 +107,10 @@ def generate(
                     chunk = lengths[first : first + ROUND_EPISODES]
                     weights = task_weights(completed_tasks)
                     episode_seeds = seeds.spawn(len(chunk))
-                    jobs = [(scene, n, s, cameras, weights) for n, s in zip(chunk, episode_seeds, strict=True)]
+                    jobs = [
+                        (scene, n, s, cameras, weights, language_windows)
+                        for n, s in zip(chunk, episode_seeds, strict=True)
+                    ]
                     for episode in pool.imap(play_episode_job, jobs) if pool else map(play_episode_job, jobs):
                         if episode.num_frames == 0:
                             continue
