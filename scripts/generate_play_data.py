@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--language-windows",
         choices=LANGUAGE_WINDOWS,
-        default="attempt",
-        help="what a completed task's window covers: the agent's whole attempt, or CALVIN's last 64 frames",
+        default="calvin",
+        help="what a completed task's window covers: CALVIN's last 64 frames, or also the agent's whole attempt",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--state-only", action="store_true", help="no cameras: state, env state and actions only")

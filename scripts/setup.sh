@@ -45,7 +45,10 @@ mkdir -p "$wheels"
 if ! ls "$wheels"/pybullet-*.whl >/dev/null 2>&1; then
   build_pybullet ">=3.2.6"
 fi
-.venv/bin/python -m pip install --quiet --find-links "$wheels" -e '.[test]'
+# setuptools' note that an editable install can be shadowed by same-named folders says nothing a
+# user of this repository can act on: keep it out of the first command's output.
+PYTHONWARNINGS="ignore:Editable installation" \
+  .venv/bin/python -m pip install --quiet --find-links "$wheels" -e '.[test]'
 # A newer pybullet than the kept wheel may have come from PyPI, built without NumPy: build that one.
 if ! .venv/bin/python -c 'import sys, pybullet; sys.exit(not pybullet.isNumpyEnabled())' 2>/dev/null; then
   version=$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("pybullet"))')

@@ -20,7 +20,7 @@ from gym_calvin.data.dataset import (
     read_language_annotations,
 )
 from gym_calvin.play import generate as play_generate
-from gym_calvin.play.agent import WINDOW_LENGTH, PlayEpisode
+from gym_calvin.play.agent import MAX_TASK_STEPS, WINDOW_LENGTH, PlayEpisode
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
@@ -36,8 +36,9 @@ def generator():
 
 
 def check_language(root: Path, dataset: LeRobotDataset) -> int:
-    """Windows lie inside their episodes and end-inclusive 64 frames at most; per-frame task is
-    non-empty exactly inside windows; sentences are training paraphrases, never evaluation ones."""
+    """Windows lie inside their episodes and span at least CALVIN's 64 frames (fewer only from the
+    episode's start) and at most one attempt; per-frame task is non-empty exactly inside windows;
+    sentences are training paraphrases, never evaluation ones."""
     windows = read_language_annotations(root)
     names = {int(i): name for name, i in zip(dataset.meta.tasks.index, dataset.meta.tasks["task_index"], strict=True)}
     tasks = np.array([names[int(i)] for i in dataset.hf_dataset["task_index"]])
@@ -49,7 +50,8 @@ def check_language(root: Path, dataset: LeRobotDataset) -> int:
         assert window.sentence in TRAIN_SENTENCES[window.task_name]
         assert window.sentence not in eval_sentences
         span = (index >= window.start_index) & (index <= window.end_index)
-        assert 0 < span.sum() <= WINDOW_LENGTH
+        episode_start = index[episodes == window.episode_index].min()
+        assert min(WINDOW_LENGTH, window.end_index - episode_start + 1) <= span.sum() <= MAX_TASK_STEPS
         assert set(episodes[span]) == {window.episode_index}
         inside |= span
     assert np.all((tasks != "") == inside)
@@ -73,6 +75,8 @@ def test_state_only_run_writes_a_valid_dataset(generator, script, tmp_path, caps
             "--state-only",
             "--seed",
             "3",
+            "--language-windows",
+            "attempt",
         ]
     )
     dataset = LeRobotDataset("test/play", root=root)
@@ -90,6 +94,8 @@ def test_state_only_run_writes_a_valid_dataset(generator, script, tmp_path, caps
     # labelled fraction 1.0 asks for more windows than completed tasks: every completion is labelled.
     windows = check_language(root, dataset)
     assert windows >= 2
+    spans = read_language_annotations(root).pipe(lambda w: w.end_index - w.start_index + 1)
+    assert spans.max() > WINDOW_LENGTH, "an attempt longer than CALVIN's window is labelled whole"
     assert f"500 frames, {windows} completed tasks, {windows} language windows" in capsys.readouterr().out
     assert "every completed task is labelled" in generator.density_report(500, windows, windows, 1.0)
     assert "every completed" not in generator.density_report(1000, 3, 12, 0.003)

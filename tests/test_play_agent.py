@@ -103,8 +103,8 @@ def test_play_episode_draws_tasks_by_their_weights():
 
 
 def test_language_windows_span_the_attempt_or_calvins_64_frames():
-    attempt = play_episode("D", 600, 5, cameras=False)
-    calvin = play_episode("D", 600, 5, cameras=False, language_windows="calvin")
+    attempt = play_episode("D", 600, 5, cameras=False, language_windows="attempt")
+    calvin = play_episode("D", 600, 5, cameras=False)
     assert attempt.completed == calvin.completed and len(attempt.windows) >= 2
     previous_end = -1
     for whole, last in zip(attempt.windows, calvin.windows, strict=True):

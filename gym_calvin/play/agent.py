@@ -49,11 +49,11 @@ from gym_calvin.sim.state import BLOCK_COLORS
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 MAX_TASK_STEPS = 600  # a task motion that runs longer is cut off
 WINDOW_LENGTH = 64  # CALVIN lang_annotations: windows of nominally 64 frames, end inclusive
-# What a completed task's language window covers: "attempt", every frame of the agent's attempt (its
-# motion from where the previous task left the hand) and at least CALVIN's 64 frames; "calvin",
-# CALVIN's last 64 frames up to the completion. The agent takes longer than CALVIN's human operators
-# (up to ~140 frames), so 64-frame windows would leave the start of its longer motions unlabelled.
-LANGUAGE_WINDOWS = ("attempt", "calvin")
+# What a completed task's language window covers: "calvin", CALVIN's last 64 frames up to the
+# completion; "attempt", every frame of the agent's attempt (its motion from where the previous task
+# left the hand) and at least those 64 frames. The agent takes longer than CALVIN's human operators
+# (up to ~140 frames), so 64-frame windows leave the start of its longer motions unlabelled.
+LANGUAGE_WINDOWS = ("calvin", "attempt")
 
 
 class PlayAgent(Hand):
@@ -204,7 +204,7 @@ def play_episode(
     seed,
     cameras: bool,
     task_weights: dict[str, float] | None = None,
-    language_windows: str = "attempt",
+    language_windows: str = "calvin",
 ) -> PlayEpisode:
     """Record one play episode of at most `length` frames: the task attempts that fit whole (fewer
     if no task applies any more), or the first `length` frames if not even one fits. Each next task

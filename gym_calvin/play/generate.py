@@ -8,8 +8,8 @@ rel_actions (action, exactly what the env executed) and the absolute tool-pose a
 (absolute_action), plus the static and gripper images unless `cameras` is False.
 
 Sparse language as in CALVIN: a completed task can get a window ending at the first frame that
-shows it done, labelled with a random training paraphrase; the window spans the agent's whole
-attempt and at least CALVIN's 64 frames, or CALVIN's 64 frames only with `language_windows="calvin"`
+shows it done, labelled with a random training paraphrase; the window spans CALVIN's 64 frames, or
+with `language_windows="attempt"` the agent's whole attempt and at least those 64 frames
 (`play.agent.LANGUAGE_WINDOWS`). The generator keeps the windows written at f per frame written
 (`labelled_fraction`, default CALVIN D's 5,124 windows over 512,077 frames): after each episode it
 labels as many of the episode's completions, chosen at random, as that running count asks for
@@ -61,7 +61,7 @@ def generate(
     num_episodes: int | None = None,
     episode_length: int = DEFAULT_EPISODE_LENGTH,
     labelled_fraction: float = CALVIN_D_WINDOWS_PER_FRAME,
-    language_windows: str = "attempt",
+    language_windows: str = "calvin",
     seed: int = 0,
     cameras: bool = True,
     workers: int = 1,
