@@ -1,5 +1,5 @@
-"""Batches for MDT: where goals travel, and the checks that turn a batch's entries into model inputs
-(each bad entry gets an error that names it)."""
+"""Batches for MDT: feature keys and where goals travel, and the checks that turn a batch's entries
+into model inputs (each bad entry gets an error that names it)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ from torch import Tensor
 
 from .configuration_mdt import MDTConfig
 from .encoders import random_shift
-from .model_mdt import module_name
 
 GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processors untouched when not features
 # A goal image travels as a camera named "goal", which is what LeRobot makes of an env's `pixels/goal`.
@@ -17,6 +16,16 @@ GOAL_IMAGE = "observation.images.goal"
 GOAL_STATE = GOAL_PREFIX + "state"
 GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
 TASK = "task"
+
+
+def module_name(key: str) -> str:
+    """A feature key as a ModuleDict name ('observation.images.static' -> 'static')."""
+    return key.rsplit(".", 1)[-1]
+
+
+def static_camera_key(camera_keys: list[str]) -> str | None:
+    """The camera whose frames serve as goal images: the one named "static", else the first."""
+    return next((k for k in camera_keys if "static" in k), camera_keys[0] if camera_keys else None)
 
 
 def goal_key(feature_key: str) -> str:

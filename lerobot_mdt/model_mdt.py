@@ -7,20 +7,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .batch_inputs import module_name, static_camera_key
 from .configuration_mdt import MDTConfig
 from .edm import edm_scalings, noise_conditioning
 from .encoders import ResNetImageEncoder, StateTokenizer, TokenResampler, goal_projection
 from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
-
-
-def module_name(key: str) -> str:
-    """A feature key as a ModuleDict name ('observation.images.static' -> 'static')."""
-    return key.rsplit(".", 1)[-1]
-
-
-def static_camera_key(camera_keys: list[str]) -> str | None:
-    """The camera whose frames serve as goal images: the one named "static", else the first."""
-    return next((k for k in camera_keys if "static" in k), camera_keys[0] if camera_keys else None)
 
 
 def count_parameters(module: nn.Module, trainable: bool) -> int:

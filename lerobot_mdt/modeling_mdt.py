@@ -32,9 +32,11 @@ from .batch_inputs import (
     checked_state,
     goal_key,
     language_mask,
+    module_name,
     prepare_image,
     same_goal,
     select_rows,
+    static_camera_key,
 )
 from .configuration_mdt import MDTConfig
 from .contrastive import symmetric_info_nce
@@ -54,7 +56,7 @@ from .encoders import (
     VoltronTower,
 )
 from .goals import PlayGoals
-from .model_mdt import MDTModel, count_parameters, module_name, static_camera_key
+from .model_mdt import MDTModel, count_parameters
 
 
 class MDTPolicy(PreTrainedPolicy):

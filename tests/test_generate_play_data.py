@@ -94,7 +94,8 @@ def test_state_only_run_writes_a_valid_dataset(generator, script, tmp_path, caps
     # labelled fraction 1.0 asks for more windows than completed tasks: every completion is labelled.
     windows = check_language(root, dataset)
     assert windows >= 2
-    spans = read_language_annotations(root).pipe(lambda w: w.end_index - w.start_index + 1)
+    annotations = read_language_annotations(root)
+    spans = annotations.end_index - annotations.start_index + 1
     assert spans.max() > WINDOW_LENGTH, "an attempt longer than CALVIN's window is labelled whole"
     assert f"500 frames, {windows} completed tasks, {windows} language windows" in capsys.readouterr().out
     assert "every completed task is labelled" in generator.density_report(500, windows, windows, 1.0)

@@ -56,6 +56,11 @@ WINDOW_LENGTH = 64  # CALVIN lang_annotations: windows of nominally 64 frames, e
 LANGUAGE_WINDOWS = ("calvin", "attempt")
 
 
+def check_language_windows(language_windows: str) -> None:
+    if language_windows not in LANGUAGE_WINDOWS:
+        raise ValueError(f"language_windows must be one of {LANGUAGE_WINDOWS}, got {language_windows!r}")
+
+
 class PlayAgent(Hand):
     """Plans and yields absolute actions (7: tool xyz, Euler xyz, gripper) for one task at a time:
     each task's family plan (`gym_calvin.play.plans`) on the motion primitives (`Hand`) and the
@@ -212,8 +217,7 @@ def play_episode(
     1 for a task it leaves out). Every completed task gets a window with a random training
     paraphrase over `language_windows` (LANGUAGE_WINDOWS); which of them a dataset keeps is the
     generator's choice (scripts/generate_play_data.py)."""
-    if language_windows not in LANGUAGE_WINDOWS:
-        raise ValueError(f"language_windows must be one of {LANGUAGE_WINDOWS}, got {language_windows!r}")
+    check_language_windows(language_windows)
     rng = np.random.default_rng(seed)
     env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="pixels_agent_pos" if cameras else "state")
     try:

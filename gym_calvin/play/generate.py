@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gym_calvin.data.dataset import LanguageWindow, PlayDatasetWriter
-from gym_calvin.play.agent import LANGUAGE_WINDOWS, play_episode_job
+from gym_calvin.play.agent import check_language_windows, play_episode_job
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
 
@@ -81,8 +81,7 @@ def generate(
         raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
     if not 0.0 <= labelled_fraction <= 1.0:
         raise ValueError(f"labelled_fraction (windows per frame) must be in [0, 1], got {labelled_fraction}")
-    if language_windows not in LANGUAGE_WINDOWS:
-        raise ValueError(f"language_windows must be one of {LANGUAGE_WINDOWS}, got {language_windows!r}")
+    check_language_windows(language_windows)
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
 
