@@ -1,5 +1,8 @@
 """The scripted play agent: CALVIN's rel_actions, task success under the oracles, replayability."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -147,6 +150,14 @@ SAMPLE_TASKS = (
 def test_agent_solves_a_sample_of_tasks_under_their_oracles():
     rates = success_rates(SAMPLE_TASKS, trials=2, scene="D", seed=1)
     assert rates == {task: 1.0 for task in SAMPLE_TASKS}
+
+
+def test_the_agents_command_line_prints_each_tasks_rate():
+    command = [sys.executable, "-m", "gym_calvin.play.agent", "--trials", "1", "--tasks", "turn_on_led"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, check=True)
+    lines = result.stdout.splitlines()
+    assert [line.split()[0] for line in lines[-2:]] == ["turn_on_led", "mean"]
+    assert lines[-1].split()[1] == "100.0%"
 
 
 def test_recorded_rel_actions_replay_the_trajectory(closing):

@@ -340,3 +340,7 @@ def main(argv=None) -> None:
     for task, rate in rates.items():
         print(f"{task:<{width}}  {rate:6.1%}")
     print(f"{'mean':<{width}}  {np.mean(list(rates.values())):6.1%}")
+
+
+if __name__ == "__main__":
+    main()

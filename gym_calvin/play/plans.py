@@ -53,11 +53,15 @@ CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cab
 CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
 PUSH_IN_TILT = (0.3, 0.45)  # and while pushing a block off the desk's front edge into the drawer
+# The tool-centre point closes this far past the drawer handle's front face (the handle is 25 mm deep):
+# well inside the band in which the grasp holds, so that a policy imitating it has room for its errors.
+DRAWER_GRASP_DEPTH = (0.004, 0.01)
 SWITCH_YAW = 0.0  # fingers close along the switch's axis (or at SWITCH_YAW + pi: the hand is symmetric)
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
 PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
 PUSH_DISTANCE = (0.13, 0.16)
-ROTATE_ANGLE = (np.radians(72), np.radians(105))
+# Turn a block this far: CALVIN counts 60 degrees, and a margin past it leaves room for a policy's errors.
+ROTATE_ANGLE = (np.radians(85), np.radians(110))
 # CALVIN task thresholds the plans aim past (tasks.py).
 SLIDER_TARGET_MOVE = (0.19, 0.26)
 DRAWER_TARGET_MOVE = (0.15, 0.2)
@@ -239,7 +243,8 @@ def _open_drawer(agent: Hand) -> Iterator[np.ndarray]:
     up = agent.rng.choice([-1.0, 1.0])
     rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", agent.rng.normal(0.0, 0.05))
     front_y = handle[1] - size[1] / 2
-    grasp = np.array([handle[0] + agent.rng.uniform(-0.03, 0.03), front_y - agent.rng.uniform(0.0, 0.006), handle[2]])
+    x = handle[0] + agent.rng.uniform(-0.03, 0.03)
+    grasp = np.array([x, front_y + agent.rng.uniform(*DRAWER_GRASP_DEPTH), handle[2]])
     yield from approach_front(agent, grasp - (0.0, agent.rng.uniform(0.06, 0.1), 0.0), rotation)
     yield from agent.move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
     yield from agent.grip(CLOSE)
