@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
@@ -16,6 +18,24 @@ from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder,
 
 def count_parameters(module: nn.Module, trainable: bool) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad == trainable)
+
+
+@dataclass
+class DenoisingCache:
+    """What each denoising step of one chunk would recompute with AdaLN, where the context does not
+    depend on sigma: the decoder's cross-attention keys and values of the context, and each block's
+    AdaLN modulations at every noise level of the sampling schedule, computed in one batch."""
+
+    memory_kv: list[tuple[Tensor, Tensor]]
+    level_index: dict[float, int]  # a schedule sigma -> its row in `modulations`
+    modulations: list[tuple[Tensor, ...]]  # per decoder block: six (levels, 1, dim)
+
+    def modulations_at(self, sigma: Tensor) -> list[tuple[Tensor, ...]] | None:
+        """The modulations for sigma (B,) if every element is one cached level, else None."""
+        index = self.level_index.get(float(sigma[0]))
+        if index is None or not bool((sigma == sigma[0]).all()):
+            return None
+        return [tuple(m[index : index + 1] for m in block) for block in self.modulations]
 
 
 class MDTModel(nn.Module):
@@ -119,11 +139,31 @@ class MDTModel(nn.Module):
         """The encoder output at the aligned observation token, projected for the InfoNCE."""
         return self.alignment_head(context[:, 1 + int(self.sigma_token) + self.aligned_obs_token])
 
-    def denoiser_output(self, x_noisy: Tensor, sigma: Tensor, context: Tensor) -> Tensor:
-        """F(c_in x, sigma): the network that EDM's preconditioning wraps."""
+    def denoising_cache(self, context: Tensor, sigmas: Tensor) -> DenoisingCache:
+        """The `DenoisingCache` of a chunk with this context (B, C, dim) and sampling schedule (S,)."""
+        if self.sigma_token:
+            raise ValueError("with sigma as an encoder token the context changes at every step: nothing to cache")
+        levels = sigmas[sigmas > 0]
+        return DenoisingCache(
+            memory_kv=self.decoder.memory_key_values(context),
+            level_index={level: i for i, level in enumerate(levels.tolist())},
+            modulations=self.decoder.modulations(self.sigma_embedding(noise_conditioning(levels))),
+        )
+
+    def denoiser_output(
+        self, x_noisy: Tensor, sigma: Tensor, context: Tensor | None, cache: DenoisingCache | None = None
+    ) -> Tensor:
+        """F(c_in x, sigma): the network that EDM's preconditioning wraps. With `cache` (made from
+        the context) the context may be None."""
         _, _, c_in = edm_scalings(sigma, self.config.sigma_data)
         tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1))
         if self.action_pos is not None:
             tokens = tokens + self.action_pos[:, : x_noisy.shape[1]]
-        cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
-        return self.action_out(self.decoder(self.embed_dropout(tokens), context, cond))
+        tokens = self.embed_dropout(tokens)
+        if cache is None:
+            cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
+            return self.action_out(self.decoder(tokens, context, cond))
+        modulations = cache.modulations_at(sigma)
+        if modulations is None:
+            modulations = self.decoder.modulations(self.sigma_embedding(noise_conditioning(sigma)))
+        return self.action_out(self.decoder(tokens, memory_kv=cache.memory_kv, modulations=modulations))

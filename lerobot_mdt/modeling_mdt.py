@@ -268,19 +268,22 @@ class MDTPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
         """(B, chunk_size, action_dim). Noise-independent work (towers, observation and goal tokens,
-        and with AdaLN the whole encoder) runs once per chunk, not once per denoising step."""
+        and with AdaLN the whole encoder, the decoder's cross-attention keys and values and the
+        modulations of the schedule's sigmas) runs once per chunk, not once per denoising step."""
         model = self.acting_model()
         cameras, states = self._observation_inputs(batch, augment=False)
         obs_tokens = model.observation_tokens(cameras, states)
         goal_token = self._goal_tokens(model, batch)
-        fixed_context = None if model.sigma_token else model.context(goal_token, obs_tokens, None)
         config = self.config
+        sigmas = self.inference_sigmas(obs_tokens.device)
+        cache = None
+        if not model.sigma_token:
+            cache = model.denoising_cache(model.context(goal_token, obs_tokens, None), sigmas)
 
         def denoise(x: Tensor, sigma: Tensor) -> Tensor:
-            context = fixed_context if fixed_context is not None else model.context(goal_token, obs_tokens, sigma)
-            return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+            context = None if cache is not None else model.context(goal_token, obs_tokens, sigma)
+            return edm_denoised(x, model.denoiser_output(x, sigma, context, cache), sigma, config.sigma_data)
 
-        sigmas = self.inference_sigmas(obs_tokens.device)
         action_dim = config.action_feature.shape[0]
         x = torch.randn(obs_tokens.shape[0], config.chunk_size, action_dim, device=obs_tokens.device) * config.sigma_max
         sampler = get_sampler(config.sampler)

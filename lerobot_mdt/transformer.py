@@ -34,20 +34,40 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim)
         self.resid_dropout = nn.Dropout(resid_dropout)
 
+    def _split_heads(self, t: Tensor) -> Tensor:
+        batch, length, dim = t.shape
+        return t.view(batch, length, self.n_heads, dim // self.n_heads).transpose(1, 2)
+
+    def key_values(self, context: Tensor) -> tuple[Tensor, Tensor]:
+        """The keys and values of context (B, Tk, dim), each (B, n_heads, Tk, dim / n_heads): what a
+        caller that attends to the same context many times computes once (`forward`'s key_values)."""
+        return tuple(map(self._split_heads, self.key_value(context).chunk(2, dim=-1)))
+
     def forward(
-        self, x: Tensor, context: Tensor | None = None, mask: Tensor | None = None, causal: bool = False
+        self,
+        x: Tensor,
+        context: Tensor | None = None,
+        mask: Tensor | None = None,
+        causal: bool = False,
+        key_values: tuple[Tensor, Tensor] | None = None,
     ) -> Tensor:
         """x (B, Tq, dim), context (B, Tk, dim) -> (B, Tq, dim).
 
+        key_values: `key_values(context)` computed earlier, in place of context.
         mask: bool (Tq, Tk), True where query i may attend to key j. causal: query i sees keys 0..i
         (top-left aligned, also when Tk != Tq); combined with mask by logical and.
         """
-        source = x if context is None else context
-        if x.ndim != 3 or source.ndim != 3 or source.shape[0] != x.shape[0] or source.shape[2] != x.shape[2]:
-            raise ValueError(
-                f"expected x (B, Tq, D) and context (B, Tk, D), got {tuple(x.shape)} and {tuple(source.shape)}"
-            )
-        (batch, n_queries, dim), n_keys = x.shape, source.shape[1]
+        if context is not None and key_values is not None:
+            raise ValueError("give context or its key_values, not both")
+        if key_values is None:
+            source = x if context is None else context
+            if x.ndim != 3 or source.ndim != 3 or source.shape[0] != x.shape[0] or source.shape[2] != x.shape[2]:
+                raise ValueError(
+                    f"expected x (B, Tq, D) and context (B, Tk, D), got {tuple(x.shape)} and {tuple(source.shape)}"
+                )
+            key_values = self.key_values(source)
+        k, v = key_values
+        (batch, n_queries, dim), n_keys = x.shape, k.shape[2]
         if mask is not None and (mask.dtype != torch.bool or mask.shape != (n_queries, n_keys)):
             raise ValueError(
                 f"mask must be bool of shape ({n_queries}, {n_keys}), got {mask.dtype} {tuple(mask.shape)}"
@@ -55,14 +75,13 @@ class Attention(nn.Module):
         if causal and mask is not None:
             mask = mask & torch.ones(n_queries, n_keys, dtype=torch.bool, device=x.device).tril()
             causal = False
-
-        def split_heads(t: Tensor) -> Tensor:
-            return t.view(batch, -1, self.n_heads, dim // self.n_heads).transpose(1, 2)
-
-        q = split_heads(self.query(x))
-        k, v = map(split_heads, self.key_value(source).chunk(2, dim=-1))
         y = F.scaled_dot_product_attention(
-            q, k, v, attn_mask=mask, dropout_p=self.attn_dropout if self.training else 0.0, is_causal=causal
+            self._split_heads(self.query(x)),
+            k,
+            v,
+            attn_mask=mask,
+            dropout_p=self.attn_dropout if self.training else 0.0,
+            is_causal=causal,
         )
         y = y.transpose(1, 2).reshape(batch, n_queries, dim)
         return self.resid_dropout(self.proj(y))
@@ -157,19 +176,36 @@ class DecoderBlock(nn.Module):
         self.mlp = MLP(dim, dropout=mlp_dropout)
         self.modulation = AdaLNModulation(dim) if adaln else None
 
-    def forward(self, x: Tensor, memory: Tensor, cond: Tensor | None = None) -> Tensor:
-        """x (B, T, dim) action tokens, memory (B, M, dim) encoder tokens, cond (B, dim) iff adaln."""
-        if (cond is None) != (self.modulation is None):
-            raise ValueError("cond (B, dim) is required when adaln=True and must be None otherwise")
+    def forward(
+        self,
+        x: Tensor,
+        memory: Tensor | None = None,
+        cond: Tensor | None = None,
+        *,
+        memory_kv: tuple[Tensor, Tensor] | None = None,
+        modulation: tuple[Tensor, ...] | None = None,
+    ) -> Tensor:
+        """x (B, T, dim) action tokens, memory (B, M, dim) encoder tokens, cond (B, dim) iff adaln.
+
+        memory_kv: `cross_attn.key_values(memory)`, in place of memory; modulation: `modulation(cond)`
+        (each (B or 1, 1, dim)), in place of cond.
+        """
+        if self.modulation is None and (cond is not None or modulation is not None):
+            raise ValueError("cond / modulation are only for adaln=True")
+        if self.modulation is not None and (cond is None) == (modulation is None):
+            raise ValueError("adaln=True needs exactly one of cond (B, dim) and modulation")
         if cond is not None and (cond.ndim != 2 or cond.shape[0] != x.shape[0]):
             raise ValueError(f"cond must have shape (B, dim) with B = {x.shape[0]}, got {tuple(cond.shape)}")
         if self.modulation is None:
             shift_attn = shift_mlp = 0.0
             scale_attn = gate_attn = scale_mlp = gate_mlp = 1.0
         else:
-            shift_attn, scale_attn, gate_attn, shift_mlp, scale_mlp, gate_mlp = self.modulation(cond)
+            modulation = self.modulation(cond) if modulation is None else modulation
+            shift_attn, scale_attn, gate_attn, shift_mlp, scale_mlp, gate_mlp = modulation
         x = x + gate_attn * self.self_attn(shift_attn + self.ln_self(x) * scale_attn, causal=True)
-        x = x + self.cross_attn(self.ln_cross(x), context=memory, causal=self.causal_cross_attention)
+        x = x + self.cross_attn(
+            self.ln_cross(x), context=memory, causal=self.causal_cross_attention, key_values=memory_kv
+        )
         return x + gate_mlp * self.mlp(shift_mlp + self.ln_mlp(x) * scale_mlp)
 
 
@@ -220,9 +256,35 @@ class TransformerDecoder(nn.Module):
         self.ln_final = nn.LayerNorm(dim)
         init_weights(self)
 
-    def forward(self, x: Tensor, memory: Tensor, cond: Tensor | None = None) -> Tensor:
-        for block in self.blocks:
-            x = block(x, memory, cond)
+    def memory_key_values(self, memory: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """Each block's cross-attention keys and values of memory (B, M, dim)."""
+        return [block.cross_attn.key_values(memory) for block in self.blocks]
+
+    def modulations(self, cond: Tensor) -> list[tuple[Tensor, ...]]:
+        """Each block's AdaLN shift, scale and gate tensors for cond (N, dim), each (N, 1, dim)."""
+        return [block.modulation(cond) for block in self.blocks]
+
+    def forward(
+        self,
+        x: Tensor,
+        memory: Tensor | None = None,
+        cond: Tensor | None = None,
+        *,
+        memory_kv: list[tuple[Tensor, Tensor]] | None = None,
+        modulations: list[tuple[Tensor, ...]] | None = None,
+    ) -> Tensor:
+        """x (B, T, dim), memory (B, M, dim), cond (B, dim) iff adaln; memory_kv / modulations: their
+        per-block `memory_key_values` / `modulations`, computed once for many calls (a denoising loop)."""
+        if (memory is None) == (memory_kv is None):
+            raise ValueError("give exactly one of memory and memory_kv")
+        for i, block in enumerate(self.blocks):
+            x = block(
+                x,
+                memory,
+                cond,
+                memory_kv=None if memory_kv is None else memory_kv[i],
+                modulation=None if modulations is None else modulations[i],
+            )
         return self.ln_final(x)
 
 

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from gym_calvin.data.dataset import ACTION
 from gym_calvin.env import CalvinEnv
-from gym_calvin.play import plans
+from gym_calvin.play import fixture_plans
 from gym_calvin.play.agent import (
     WINDOW_LENGTH,
     PlayAgent,
@@ -375,11 +375,11 @@ def test_crossings_to_the_front_of_a_target_keep_the_gripper_when_asked(closing)
     # Holding a block, level with the target: the straight line would run along the door.
     agent.cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
     target = np.array([-0.1, -0.05, 0.6])
-    path = np.array(list(plans.approach_front(agent, target, rotation, back=0.0, ahead=0.08, gripper=None)))
+    path = np.array(list(fixture_plans.approach_front(agent, target, rotation, back=0.0, ahead=0.08, gripper=None)))
     assert np.all(path[:, 6] == -1.0)  # still closed
     # The hand goes to 8 cm in front of the target, at the target's x, and only then comes to it.
     front = int(np.argmin(path[:, 1]))
     np.testing.assert_allclose(path[front, :2], (target[0], target[1] - 0.08), atol=0.01)
     np.testing.assert_allclose(path[-1, :3], target, atol=0.01)
     agent.cmd = Waypoint(np.array([0.2, -0.05, 0.55]), rotation, -1.0)
-    assert list(plans.approach_front(agent, target, rotation))[-1][6] == 1.0  # by default it opens
+    assert list(fixture_plans.approach_front(agent, target, rotation))[-1][6] == 1.0  # by default it opens

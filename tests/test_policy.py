@@ -10,7 +10,6 @@ import draccus
 import pytest
 import torch
 from lerobot.processor import PolicyProcessorPipeline
-from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from policy_helpers import GRIPPER, STATIC, features, raw_batch, tiny_config, tiny_policy
 
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
@@ -98,78 +97,6 @@ def test_shapes_of_forward_select_action_and_chunk_for_every_preset(preset):
     assert action.shape == (4, 7)
 
 
-@pytest.mark.parametrize("binary", [False, True])
-def test_the_binary_gripper_is_an_option_applied_to_unnormalised_actions(binary, tmp_path):
-    """Off: select_action's actions are the chunk's; on: the postprocessor makes the gripper +-1."""
-    policy, pre, post = tiny_policy("cpu", binary_gripper=binary)
-    policy.eval()
-    batch = pre(raw_batch(policy.config))
-    torch.manual_seed(0)
-    chunk = policy.predict_action_chunk(batch)
-    torch.manual_seed(0)
-    policy.reset()
-    action = policy.select_action(batch)
-    torch.testing.assert_close(action, chunk[:, 0])
-    out = post(action)
-    if binary:
-        assert set(out[:, -1].tolist()) <= {-1.0, 1.0}
-        torch.testing.assert_close(out[:, :-1], action[:, :-1])
-        assert torch.equal(out[:, -1], torch.where(action[:, -1] >= 0, 1.0, -1.0))
-    else:
-        torch.testing.assert_close(out, action)
-    post.save_pretrained(tmp_path)
-    reloaded = PolicyProcessorPipeline.from_pretrained(
-        tmp_path,
-        config_filename="policy_postprocessor.json",
-        to_transition=policy_action_to_transition,
-        to_output=transition_to_policy_action,
-    )
-    torch.testing.assert_close(reloaded(action), out)
-
-
-def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
-    policy, pre, _ = tiny_policy("cpu", n_action_steps=5)
-    policy.eval()
-    calls = []
-    original = policy.predict_action_chunk
-    policy.predict_action_chunk = lambda batch: calls.append(1) or original(batch)
-    batch = pre(raw_batch(policy.config, tasks=["open the drawer"] * 4))
-    for _ in range(7):
-        policy.select_action(batch)
-    assert len(calls) == 2  # steps 0 and 5
-    policy.select_action(pre(raw_batch(policy.config, tasks=["close the drawer"] * 4)))
-    assert len(calls) == 3
-
-
-def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
-    """Chains with image or state goals keep 'task' empty: the goal itself marks a new subtask."""
-    for preset, goal in (("code_mdt", "observation.images.goal"), ("cpu", "observation.goal.state")):
-        policy, pre, _ = tiny_policy(preset, n_action_steps=5)
-        policy.eval()
-        calls = []
-        original = policy.predict_action_chunk
-        policy.predict_action_chunk = lambda batch, calls=calls, original=original: calls.append(1) or original(batch)
-        batch = pre(raw_batch(policy.config, tasks=[""] * 4))
-        policy.select_action(batch)
-        policy.select_action(batch)
-        assert len(calls) == 1, preset
-        batch[goal] = batch[goal] + 0.5
-        policy.select_action(batch)
-        assert len(calls) == 2, preset
-
-
-def test_karras_rho_shapes_the_sampling_schedule():
-    policy, pre, _ = tiny_policy("cpu", noise_schedule="karras")
-    policy.eval()
-    batch = pre(raw_batch(policy.config))
-    chunks = []
-    for rho in (2.0, 7.0):
-        policy.config.karras_rho = rho
-        torch.manual_seed(1)
-        chunks.append(policy.predict_action_chunk(batch))
-    assert not torch.allclose(chunks[0], chunks[1])
-
-
 def test_a_clip_camera_encoder_gives_one_token_per_camera():
     policy, pre, _ = tiny_policy("code_mdt", vision_encoder="clip")
     policy.train()
@@ -216,28 +143,6 @@ def test_one_goal_modality_says_that_the_alignment_loss_is_off(caplog):
     with caplog.at_level("WARNING"):
         tiny_config("cpu", goal_modalities="language_only")
     assert "alignment loss is off" in caplog.text
-
-
-def test_image_goal_inference_without_language():
-    policy, pre, _ = tiny_policy("code_mdt")
-    policy.eval()
-    batch = pre(raw_batch(policy.config, tasks=["", "", "", ""]))
-    torch.manual_seed(0)
-    a = policy.predict_action_chunk(batch)
-    batch["observation.images.goal"] = torch.rand_like(batch["observation.images.goal"])
-    torch.manual_seed(0)
-    b = policy.predict_action_chunk(batch)
-    assert not torch.allclose(a, b)  # the goal image steers the actions
-
-
-def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_token():
-    for preset, expected in (("cpu", 1), ("paper_d", 10)):
-        policy, pre, _ = tiny_policy(preset)
-        policy.eval()
-        calls = []
-        policy.acting_model().encoder.register_forward_hook(lambda *_, calls=calls: calls.append(1))
-        policy.predict_action_chunk(pre(raw_batch(policy.config)))
-        assert len(calls) == expected, preset
 
 
 def test_a_tiny_model_overfits_one_batch():

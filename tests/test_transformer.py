@@ -117,6 +117,26 @@ def test_adaln_block_starts_with_modulated_branches_off():
         torch.testing.assert_close(block(x, memory, randn(BATCH, DIM, seed=4)), x)
 
 
+@pytest.mark.parametrize("causal_cross_attention", [False, True])
+def test_precomputed_memory_keys_and_modulations_give_the_decoders_output(causal_cross_attention):
+    """What a denoising loop computes once (memory_key_values, modulations) stands in for memory and cond."""
+    decoder = make_decoder(adaln=True, causal_cross_attention=causal_cross_attention)
+    for block in decoder.blocks:  # off their identity initialisation, so that cond matters
+        nn.init.normal_(block.modulation.weight, std=0.1)
+    x, memory, cond = randn(BATCH, N_ACTIONS, DIM), randn(BATCH, N_MEMORY, DIM, seed=1), randn(BATCH, DIM, seed=2)
+    with torch.no_grad():
+        plain = decoder(x, memory, cond)
+        kv, modulations = decoder.memory_key_values(memory), decoder.modulations(cond)
+        torch.testing.assert_close(decoder(x, memory_kv=kv, modulations=modulations), plain)
+        torch.testing.assert_close(decoder(x, memory_kv=kv, cond=cond), plain)
+        torch.testing.assert_close(decoder(x, memory, modulations=modulations), plain)
+        assert not torch.allclose(decoder(x, memory, randn(BATCH, DIM, seed=3)), plain)
+    with pytest.raises(ValueError, match="memory"):
+        decoder(x, memory, cond, memory_kv=kv)
+    with pytest.raises(ValueError, match="cond"):
+        decoder(x, memory, cond, modulations=modulations)
+
+
 def test_adaln_gates_receive_gradient_at_init():
     torch.manual_seed(0)
     block = DecoderBlock(DIM, HEADS, adaln=True).eval()

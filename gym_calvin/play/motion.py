@@ -27,6 +27,8 @@ from gym_calvin.sim.state import SLIDE_DOOR
 OPEN, CLOSE = 1.0, -1.0
 # Peak speeds of a move, kept under CALVIN's rel_actions limits of 0.02 m and 0.05 rad per step.
 SPEED_RANGE = (0.011, 0.018)  # tool speed in free space, m/step
+CONTACT_SPEED_RANGE = (0.005, 0.009)  # while pushing, pulling or sliding something
+APPROACH_HEIGHT = (0.05, 0.10)  # above an object before descending to it, m
 TURN_SPEED_RANGE = (0.03, 0.045)  # rad/step
 RAMP_STEPS = (2, 4)  # a move speeds up and slows down over this many steps
 PAUSE_RANGE = (0, 1)  # steps, between phases

@@ -22,6 +22,8 @@ from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DRAWER, SLIDE_DOOR, 
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 FINGER_HALF_THICKNESS = 0.012  # closed fingers, half their extent along the finger axis
+FINGERTIP_BELOW_TCP = 0.018  # the finger pads end this far beyond the tool-centre point (robot.py)
+PREFERRED_YAW = np.pi / 2  # the neutral tool yaw: fingers close along world x
 DESK_MARGIN = 0.02  # keep pushed blocks this far inside the desk edge
 # Table blocks right of this x are out of the arm's reach for pushes: the fingers cannot get behind them.
 REACH_X = 0.345

@@ -14,7 +14,7 @@ import numpy as np
 import pybullet
 import pybullet_data
 
-from gym_calvin.sim.assets import write_urdf
+from gym_calvin.sim.urdf import write_urdf
 
 # calvin_env conf/robot/panda_longer_finger.yaml and its URDF.
 ROBOT_BASE = (-0.34, -0.46, 0.24)

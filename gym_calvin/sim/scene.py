@@ -27,6 +27,7 @@ from gym_calvin.sim.state import (
     BlockState,
     SceneState,
 )
+from gym_calvin.sim.urdf import urdf_text, write_urdf
 
 # calvin_env conf: physics at 240 Hz, control at 30 Hz, gravity -9.8.
 PHYSICS_HZ = 240
@@ -99,10 +100,10 @@ class TabletopScene:
         client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
 
         self.ground_uid = client.loadURDF(
-            assets.write_urdf(assets.urdf_text("ground", assets.ground_boxes(ROBOT_BASE))), useFixedBase=True
+            write_urdf(urdf_text("ground", assets.ground_boxes(ROBOT_BASE))), useFixedBase=True
         )
         base, parts = assets.desk_parts(self.layout)
-        self.desk_uid = client.loadURDF(assets.write_urdf(assets.urdf_text("desk", base, parts)), useFixedBase=True)
+        self.desk_uid = client.loadURDF(write_urdf(urdf_text("desk", base, parts)), useFixedBase=True)
         links = {
             client.getJointInfo(self.desk_uid, i)[12].decode(): i for i in range(client.getNumJoints(self.desk_uid))
         }
@@ -122,7 +123,7 @@ class TabletopScene:
         for color in BLOCK_COLORS:
             box = assets.block_box(scene, color)
             uid = client.loadURDF(
-                assets.write_urdf(assets.urdf_text(f"{color}_block", (box,), base_mass=assets.BLOCK_MASS)),
+                write_urdf(urdf_text(f"{color}_block", (box,), base_mass=assets.BLOCK_MASS)),
                 basePosition=(0.0, 0.0, PARKING_HEIGHT + len(self.block_uids)),
             )
             client.changeDynamics(

@@ -1,0 +1,133 @@
+"""MDTPolicy acting: chunks and their denoising cache, the action queue, goals and the binary gripper."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+from policy_helpers import raw_batch, tiny_policy
+
+from lerobot_mdt.benchmark.measure import mdt_chunk_without_reuse
+
+
+@pytest.mark.parametrize("sampler", ["ddim", "heun"])
+def test_the_chunks_denoising_cache_changes_no_result(sampler):
+    """Cross-attention keys/values and AdaLN modulations computed once per chunk give the chunk that
+    recomputing everything at every step gives; a sigma off the schedule computes its own."""
+    policy, pre, _ = tiny_policy("cpu", sampler=sampler)
+    policy.eval()
+    model = policy.acting_model()
+    torch.manual_seed(1)
+    for block in model.decoder.blocks:  # off their identity initialisation, so that sigma matters
+        torch.nn.init.normal_(block.modulation.weight, std=0.1)
+    batch = pre(raw_batch(policy.config, batch_size=1))
+    with torch.no_grad():
+        torch.manual_seed(0)
+        cached = policy.predict_action_chunk(batch)
+        torch.manual_seed(0)
+        recomputed = mdt_chunk_without_reuse(policy, batch)
+        torch.testing.assert_close(cached, recomputed, rtol=1e-5, atol=1e-5)
+
+        context = torch.randn(2, model.n_context_tokens, policy.config.hidden_dim)
+        cache = model.denoising_cache(context, policy.inference_sigmas())
+        x = torch.randn(2, policy.config.chunk_size, 7)
+        for value in (float(policy.inference_sigmas()[3]), 0.37):
+            sigma = torch.full((2,), value)
+            assert (cache.modulations_at(sigma) is None) == (value == 0.37)
+            expected = model.denoiser_output(x, sigma, context)
+            torch.testing.assert_close(model.denoiser_output(x, sigma, None, cache), expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_the_binary_gripper_is_an_option_applied_to_unnormalised_actions(binary, tmp_path):
+    """Off: select_action's actions are the chunk's; on: the postprocessor makes the gripper +-1."""
+    policy, pre, post = tiny_policy("cpu", binary_gripper=binary)
+    policy.eval()
+    batch = pre(raw_batch(policy.config))
+    torch.manual_seed(0)
+    chunk = policy.predict_action_chunk(batch)
+    torch.manual_seed(0)
+    policy.reset()
+    action = policy.select_action(batch)
+    torch.testing.assert_close(action, chunk[:, 0])
+    out = post(action)
+    if binary:
+        assert set(out[:, -1].tolist()) <= {-1.0, 1.0}
+        torch.testing.assert_close(out[:, :-1], action[:, :-1])
+        assert torch.equal(out[:, -1], torch.where(action[:, -1] >= 0, 1.0, -1.0))
+    else:
+        torch.testing.assert_close(out, action)
+    post.save_pretrained(tmp_path)
+    reloaded = PolicyProcessorPipeline.from_pretrained(
+        tmp_path,
+        config_filename="policy_postprocessor.json",
+        to_transition=policy_action_to_transition,
+        to_output=transition_to_policy_action,
+    )
+    torch.testing.assert_close(reloaded(action), out)
+
+
+def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
+    policy, pre, _ = tiny_policy("cpu", n_action_steps=5)
+    policy.eval()
+    calls = []
+    original = policy.predict_action_chunk
+    policy.predict_action_chunk = lambda batch: calls.append(1) or original(batch)
+    batch = pre(raw_batch(policy.config, tasks=["open the drawer"] * 4))
+    for _ in range(7):
+        policy.select_action(batch)
+    assert len(calls) == 2  # steps 0 and 5
+    policy.select_action(pre(raw_batch(policy.config, tasks=["close the drawer"] * 4)))
+    assert len(calls) == 3
+
+
+def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
+    """Chains with image or state goals keep 'task' empty: the goal itself marks a new subtask."""
+    for preset, goal in (("code_mdt", "observation.images.goal"), ("cpu", "observation.goal.state")):
+        policy, pre, _ = tiny_policy(preset, n_action_steps=5)
+        policy.eval()
+        calls = []
+        original = policy.predict_action_chunk
+        policy.predict_action_chunk = lambda batch, calls=calls, original=original: calls.append(1) or original(batch)
+        batch = pre(raw_batch(policy.config, tasks=[""] * 4))
+        policy.select_action(batch)
+        policy.select_action(batch)
+        assert len(calls) == 1, preset
+        batch[goal] = batch[goal] + 0.5
+        policy.select_action(batch)
+        assert len(calls) == 2, preset
+
+
+def test_karras_rho_shapes_the_sampling_schedule():
+    policy, pre, _ = tiny_policy("cpu", noise_schedule="karras")
+    policy.eval()
+    batch = pre(raw_batch(policy.config))
+    chunks = []
+    for rho in (2.0, 7.0):
+        policy.config.karras_rho = rho
+        torch.manual_seed(1)
+        chunks.append(policy.predict_action_chunk(batch))
+    assert not torch.allclose(chunks[0], chunks[1])
+
+
+def test_image_goal_inference_without_language():
+    policy, pre, _ = tiny_policy("code_mdt")
+    policy.eval()
+    batch = pre(raw_batch(policy.config, tasks=["", "", "", ""]))
+    torch.manual_seed(0)
+    a = policy.predict_action_chunk(batch)
+    batch["observation.images.goal"] = torch.rand_like(batch["observation.images.goal"])
+    torch.manual_seed(0)
+    b = policy.predict_action_chunk(batch)
+    assert not torch.allclose(a, b)  # the goal image steers the actions
+
+
+def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_token():
+    for preset, expected in (("cpu", 1), ("paper_d", 10)):
+        policy, pre, _ = tiny_policy(preset)
+        policy.eval()
+        calls = []
+        policy.acting_model().encoder.register_forward_hook(lambda *_, calls=calls: calls.append(1))
+        policy.predict_action_chunk(pre(raw_batch(policy.config)))
+        assert len(calls) == expected, preset
