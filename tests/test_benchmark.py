@@ -7,7 +7,7 @@ import torch
 from script_loader import load_script
 
 from gym_calvin.env_benchmark import measure_env
-from lerobot_mdt.benchmark.measure import mdt_chunk_without_reuse
+from lerobot_mdt.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
 from lerobot_mdt.benchmark.policies import POLICIES, QUICK
 from lerobot_mdt.benchmark.report import compute_ratios, markdown, targets
 
@@ -48,6 +48,9 @@ def test_quick_run_writes_json_and_markdown_with_ratios(bench, tmp_path):
         reuse["chunk_with_reuse_ms"] / (reuse["encode_once_ms"] + reuse["denoising_step_ms"])
     )
     assert reuse["flops_without_reuse"] > saved["inference"]["mdt_code_mdt"]["flops_per_chunk"]
+    assert reuse["speedup_from_decoder_cache"] == pytest.approx(
+        reuse["chunk_without_decoder_cache_ms"] / reuse["chunk_with_reuse_ms"]
+    )
 
     ratios = saved["ratios"]
     key = "multi_task_dit_ddim10/mdt_code_mdt_per_chunk"
@@ -72,7 +75,10 @@ def test_mdt_without_reuse_samples_the_same_chunk():
         reused = policy_bench.policy.predict_action_chunk(policy_bench.batch)
         torch.manual_seed(0)
         recomputed = mdt_chunk_without_reuse(policy_bench.policy, policy_bench.batch)
+        torch.manual_seed(0)
+        uncached = mdt_chunk_without_decoder_cache(policy_bench.policy, policy_bench.batch)
     torch.testing.assert_close(reused, recomputed, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(reused, uncached, rtol=1e-4, atol=1e-4)
 
 
 def test_targets_and_markdown_from_a_report():

@@ -4,7 +4,7 @@ A task is done when the scene changed in a defining way between the start of the
 Every oracle is a pure function of two `SceneState` snapshots; the thresholds are CALVIN's
 (mees/calvin_env `conf/tasks/new_playtable_tasks.yaml` and `calvin_env/envs/tasks.py`).
 
-Two differences from CALVIN follow from what a `SceneState` holds:
+Three differences from CALVIN follow from what a `SceneState` holds:
 - CALVIN's `place_*` reads the robot's own contact list ("the robot touches exactly one body");
   here the robot's contacts are the blocks whose contacts include "robot", so a robot that holds a
   block while also touching the desk still counts as holding exactly one block.
@@ -14,7 +14,8 @@ Two differences from CALVIN follow from what a `SceneState` holds:
   are the parts within 1 mm by a geometric query (`TabletopScene.touching`). After a reset, whose
   world is freshly built, the solver has contact points only from the second physics step on, so
   the start snapshot could not be taken from them. Tasks whose end is a release (place, stack,
-  unstack, lift from the slider) can succeed a few steps later here than in CALVIN.
+  unstack, lift from the slider) can succeed a few steps later here than in CALVIN; within CALVIN's
+  360 steps per subtask that changes a success only where it comes in the last few steps.
 """
 
 from __future__ import annotations

@@ -65,6 +65,21 @@ def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
     return get_sampler(config.sampler)(denoise, x, policy.inference_sigmas(device))
 
 
+def mdt_chunk_without_decoder_cache(policy, batch: dict) -> Tensor:
+    """MDT's predict_action_chunk with AdaLN, the encoder run once but without the decoder's cache:
+    the cross-attention keys/values and the AdaLN modulations recomputed at every step."""
+    model, config = policy.acting_model(), policy.config
+    policy._text_cache.clear()
+    cameras, states = policy._observation_inputs(batch, augment=False)
+    context = model.context(policy._goal_tokens(model, batch), model.observation_tokens(cameras, states), None)
+
+    def denoise(x: Tensor, sigma: Tensor) -> Tensor:
+        return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+
+    x = torch.randn(1, config.chunk_size, config.action_feature.shape[0], device=context.device) * config.sigma_max
+    return get_sampler(config.sampler)(denoise, x, policy.inference_sigmas(context.device))
+
+
 def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
     """Chunk with reuse (the policy) vs without; the once-per-chunk work; one denoising step."""
     policy, batch = bench.policy, bench.batch
@@ -95,6 +110,11 @@ def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
         with_t = timer.time_ms(bench.predict_chunk, repeats)
         without_t = timer.time_ms(lambda: mdt_chunk_without_reuse(policy, batch), repeats)
         without_flops = count_flops(lambda: mdt_chunk_without_reuse(policy, batch))
+        uncached = (
+            None
+            if model.sigma_token
+            else timer.time_ms(lambda: mdt_chunk_without_decoder_cache(policy, batch), repeats)
+        )
     encode_ms, step_ms, chunk_ms = encode_t["median_ms"], step_t["median_ms"], with_t["median_ms"]
     single_forward = encode_ms + step_ms
     return {
@@ -106,6 +126,9 @@ def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
         "chunk_without_reuse_ms": without_t["median_ms"],
         "flops_without_reuse": without_flops,
         "speedup_from_reuse": without_t["median_ms"] / chunk_ms,
+        # The decoder's cache alone (AdaLN only: with a sigma token nothing is cached).
+        "chunk_without_decoder_cache_ms": None if uncached is None else uncached["median_ms"],
+        "speedup_from_decoder_cache": None if uncached is None else uncached["median_ms"] / chunk_ms,
         # Target: chunk <= 2 x (one full forward = once-per-chunk encoding + one denoising step).
         "chunk_over_single_forward": chunk_ms / single_forward,
         # Stricter reading: chunk <= encoding + 2 denoising steps.

@@ -110,15 +110,17 @@ def markdown(report: dict) -> str:
             "### MDT: reuse of noise-independent work across denoising steps",
             "",
             "| policy | once-per-chunk encoding ms | one denoising step ms | chunk with reuse ms "
-            "| chunk without reuse ms | speed-up | chunk / (encoding + 1 step) | chunk / (encoding + 2 steps) "
-            "| FLOPs without reuse |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| chunk without reuse ms | speed-up | chunk without the decoder cache ms | its speed-up "
+            "| chunk / (encoding + 1 step) | chunk / (encoding + 2 steps) | FLOPs without reuse |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in report["reuse"].items():
+            uncached = r.get("chunk_without_decoder_cache_ms")
+            cache = "n/a | n/a" if uncached is None else f"{uncached:.1f} | {r['speedup_from_decoder_cache']:.2f}x"
             lines.append(
                 f"| {name} | {r['encode_once_ms']:.1f} | {r['denoising_step_ms']:.2f} | "
                 f"{r['chunk_with_reuse_ms']:.1f} | {r['chunk_without_reuse_ms']:.1f} | "
-                f"{r['speedup_from_reuse']:.2f}x | {r['chunk_over_single_forward']:.2f} | "
+                f"{r['speedup_from_reuse']:.2f}x | {cache} | {r['chunk_over_single_forward']:.2f} | "
                 f"{r['chunk_over_encode_plus_2_steps']:.2f} | {_si(r['flops_without_reuse'])} |"
             )
     if report.get("training"):
