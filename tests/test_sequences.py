@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from gym_calvin.protocol.chains import (
+    CHAINS_FILE,
+    NUM_EVAL_CHAINS,
     TASK_CATEGORIES,
+    chains_json,
+    draw_sequences,
     get_sequences,
     grasped_block,
     initial_states,
@@ -37,12 +41,15 @@ from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, Block
 CALVIN_CHAINS_SHA256 = "e0b61a936bb69f886e171c920508f36961ad1885531331f6a46964d0aba49e52"
 
 
-def test_generator_reproduces_calvins_1000_chains():
-    chains = get_sequences()
+def test_generator_reproduces_calvins_1000_chains_and_the_stored_file_is_its_draw():
+    drawn = draw_sequences(NUM_EVAL_CHAINS)
     text = json.dumps(
-        [{"initial_state": s, "tasks": list(t)} for s, t in chains], sort_keys=True, separators=(",", ":")
+        [{"initial_state": dict(s), "tasks": list(t)} for s, t in drawn], sort_keys=True, separators=(",", ":")
     )
     assert hashlib.sha256(text.encode()).hexdigest() == CALVIN_CHAINS_SHA256
+    assert CHAINS_FILE.read_text() == chains_json(drawn)
+    chains = get_sequences()
+    assert [(tuple(state.items()), tasks) for state, tasks in chains] == list(drawn)
     # Every chain is valid from its start state, and callers get copies they may change.
     assert all(is_valid_chain(state, tasks) for state, tasks in chains)
     chains[0][0]["led"] = "changed"

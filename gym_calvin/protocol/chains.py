@@ -14,13 +14,21 @@ RNG: for the i-th initial state it seeds with i and draws 5 distinct task indice
 `choice(..., replace=False)`, which is the first 5 of a permutation) until it has that state's
 share of valid chains, then shuffles all (state, chain) pairs once with seed 0. Legacy
 `RandomState` streams are frozen across numpy versions, so the same draws give the same list.
+`draw_sequences` draws them so; the draw takes about half a minute (most candidates fail), and every
+evaluation worker would repeat it in its first reset, so `get_sequences` reads the 1000 from
+`eval_chains.json`, which `scripts/write_eval_chains.py` writes from the draw (a test checks that
+they are the same).
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
+import json
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -34,6 +42,7 @@ SUBTASK_MAX_STEPS = 360  # calvin_agent/evaluation/evaluate_policy.py EP_LEN
 LONG_HORIZON = "long_horizon"  # the task name of an episode that runs a whole chain
 SHUFFLE_SEED = 0  # multistep_sequences.py temp_seed(0) around the final shuffle
 _PERMUTATION_BATCH = 2048  # a speed knob only: the chains do not depend on it
+CHAINS_FILE = Path(__file__).with_name("eval_chains.json")  # draw_sequences(NUM_EVAL_CHAINS), stored
 
 # The initial-state grid in CALVIN's enumeration order (multistep_sequences.py
 # `possible_conditions`), kept where 1-2 blocks are on the table and at most one per cabinet side.
@@ -253,8 +262,12 @@ def _chains_for_state(state: dict, count: int, seed: int) -> list[tuple[str, ...
     return chains
 
 
+Chains = tuple[tuple[tuple[tuple[str, object], ...], tuple[str, ...]], ...]  # ((state items), tasks) pairs
+
+
 @functools.lru_cache(maxsize=4)
-def _sequences(num_sequences: int) -> tuple[tuple[tuple[tuple[str, object], ...], tuple[str, ...]], ...]:
+def draw_sequences(num_sequences: int) -> Chains:
+    """CALVIN's first `num_sequences` chains, drawn as CALVIN draws them."""
     states = initial_states()
     # As np.array_split splits: the first (n % 192) states get one chain more than the others.
     base, extra = divmod(num_sequences, len(states))
@@ -267,11 +280,27 @@ def _sequences(num_sequences: int) -> tuple[tuple[tuple[tuple[str, object], ...]
     return tuple(pairs)
 
 
+def chains_json(chains: Chains) -> str:
+    """One chain per line: {"initial_state": {...}, "tasks": [...]}, the state's keys in CALVIN's order."""
+    rows = [
+        json.dumps({"initial_state": dict(state), "tasks": list(tasks)}, separators=(",", ":"))
+        for state, tasks in chains
+    ]
+    return "[\n" + ",\n".join(rows) + "\n]\n"
+
+
+@functools.cache
+def _stored_sequences() -> Chains:
+    rows = json.loads(CHAINS_FILE.read_text())
+    return tuple((tuple(row["initial_state"].items()), tuple(row["tasks"])) for row in rows)
+
+
 def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[dict, tuple[str, ...]]]:
     """CALVIN's evaluation chains, (symbolic initial state, 5 task names), exactly CALVIN's list."""
     if not isinstance(num_sequences, int) or num_sequences < 1:
         raise ValueError(f"num_sequences must be a positive int, got {num_sequences!r}")
-    return [(dict(state), chain) for state, chain in _sequences(num_sequences)]
+    chains = _stored_sequences() if num_sequences == NUM_EVAL_CHAINS else draw_sequences(num_sequences)
+    return [(dict(state), chain) for state, chain in chains]
 
 
 # ---- single-task start states ----
@@ -345,3 +374,12 @@ def check_symbolic_values(state: dict) -> None:
             raise ValueError(f"symbolic state lacks {key!r}; it needs the keys {list(STATE_VALUES)}")
         if state[key] not in allowed:
             raise ValueError(f"symbolic state has {key}={state[key]!r}; allowed values: {allowed}")
+
+
+def write_chains_file(path: Path = CHAINS_FILE) -> None:
+    """Write the draw of CALVIN's 1000 chains to `path` (whole or not at all)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(chains_json(draw_sequences(NUM_EVAL_CHAINS)))
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
