@@ -98,6 +98,7 @@ class CalvinEnv(gym.Env):
         renderer: str = "tiny",
         render_mode: str | None = "rgb_array",
         goal_type: str = "language",
+        render_size: int = STATIC_CAMERA["size"],
     ):
         _check_choice("scene", scene, SCENES)
         _check_choice("task", task, (LONG_HORIZON, FREE_PLAY, *TASK_NAMES))
@@ -107,6 +108,9 @@ class CalvinEnv(gym.Env):
         _check_choice("goal_type", goal_type, LANGUAGE_GOAL_TYPES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, self.metadata["render_modes"])
+        if not isinstance(render_size, int) or render_size < 1:
+            raise ValueError(f"render_size must be a positive int (pixels), got {render_size!r}")
+        self.render_size = render_size
         self.scene = scene
         self.task = task
         self.obs_type = obs_type
@@ -179,8 +183,9 @@ class CalvinEnv(gym.Env):
         return self._camera_image(GRIPPER_CAMERA["size"], self._robot.gripper_camera_view(), self._gripper_projection)
 
     def render(self) -> np.ndarray:
-        """The static camera's 200x200 RGB image."""
-        return self.render_static()
+        """The static camera's RGB image at render_size (200, its observation size, by default): the
+        frames of lerobot-eval's videos, which cost a render at every step of a recorded episode."""
+        return self._camera_image(self.render_size, self._static_view, self._static_projection)
 
     # --- state --------------------------------------------------------------------------------
 

@@ -74,6 +74,8 @@ class CalvinEnvConfig(EnvConfig):
     action_mode: str = "relative"
     renderer: str = "tiny"
     render_mode: str = "rgb_array"
+    # Pixels of the videos' frames (the static camera seen from its pose); smaller is cheaper.
+    render_size: int = STATIC_CAMERA["size"]
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -99,6 +101,8 @@ class CalvinEnvConfig(EnvConfig):
         ):
             if value not in choices:
                 raise ValueError(f"Unknown calvin env {name} {value!r}; valid values: {', '.join(choices)}")
+        if not isinstance(self.render_size, int) or self.render_size < 1:
+            raise ValueError(f"calvin env render_size must be a positive int (pixels), got {self.render_size!r}")
         if self.episode_length is None:
             self.episode_length = max_episode_steps(self.task)
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM,))
@@ -127,6 +131,7 @@ class CalvinEnvConfig(EnvConfig):
             "action_mode": self.action_mode,
             "renderer": self.renderer,
             "render_mode": self.render_mode,
+            "render_size": self.render_size,
             "max_episode_steps": self.episode_length,
             "goal_type": self.goal_type,
         }

@@ -31,8 +31,10 @@ BIN = Path(sys.executable).parent  # the environment's console scripts (lerobot-
 @dataclass(frozen=True)
 class EvalSettings:
     """How lerobot-eval runs: scene, whether the policy reads both cameras, device, parallel envs,
-    the evaluation seed (chain i runs (seed + i) % 1000; 1500: validation chains 500-599) and the
-    single-task suite (all_tasks or a comma-separated list)."""
+    the evaluation seed (chain i runs (seed + i) % 1000; 1500: validation chains 500-599), the
+    single-task suite (all_tasks or a comma-separated list) and the pixels of the videos' frames
+    (lerobot-eval records up to 10 episodes per task, rendering every step of them: at 100 pixels a
+    frame costs about a third of one at the camera's 200, BENCHMARKS.md)."""
 
     scene: str = "D"
     cameras: bool = False
@@ -40,6 +42,7 @@ class EvalSettings:
     batch_size: int = 2
     seed: int = DEFAULT_SEED
     suite: str = ALL_TASKS
+    video_size: int = 100
 
 
 def run(command: list[str], log: Path, threads: int | None = None) -> None:
@@ -67,6 +70,7 @@ def evaluate(
                 f"--env.scene={settings.scene}",
                 f"--env.obs_type={'pixels_agent_pos' if settings.cameras else 'state'}",
                 f"--env.goal_type={goal_type}",
+                f"--env.render_size={settings.video_size}",
                 f"--eval.n_episodes={n_episodes}",
                 f"--eval.batch_size={min(settings.batch_size, n_episodes)}",
                 f"--seed={settings.seed}",

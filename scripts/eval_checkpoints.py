@@ -31,9 +31,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cameras", action="store_true", help="the policy reads both cameras")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
+    parser.add_argument(
+        "--video-size", type=int, default=EvalSettings.video_size, help="pixels of the evaluation videos' frames"
+    )
     parser.add_argument("--eval-seed", type=int, default=DEFAULT_SEED, help="1500: validation chains 500-599")
     args = parser.parse_args(argv)
-    settings = EvalSettings(args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite)
+    settings = EvalSettings(
+        args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite, args.video_size
+    )
     curve = learning_curve(settings, args.run, args.chains, args.task_episodes, args.train_minutes)
     (args.run / "learning_curve.json").write_text(json.dumps(curve, indent=1) + "\n")
     plot_curve(curve, args.run / "learning_curve.png")

@@ -63,6 +63,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--eval-batch-size", type=int, default=2, help="parallel envs in lerobot-eval")
     parser.add_argument(
+        "--video-size", type=int, default=EvalSettings.video_size, help="pixels of the evaluation videos' frames"
+    )
+    parser.add_argument(
         "--eval-seed",
         type=int,
         default=DEFAULT_SEED,
@@ -151,7 +154,9 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
-    settings = EvalSettings(args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite)
+    settings = EvalSettings(
+        args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite, args.video_size
+    )
 
     with stage(timings, out, "play data"):
         if not dataset.exists():

@@ -81,6 +81,15 @@ def test_cameras_see_the_desk_and_blocks(closing):
     assert gripper.std() > 10
 
 
+def test_render_size_sets_the_video_frames_size_and_bad_sizes_are_named(closing):
+    env = closing(CalvinEnv(scene="D", task="open_drawer", obs_type="state", render_size=64))
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8 and frame.std() > 10
+    with pytest.raises(ValueError, match="render_size"):
+        CalvinEnv(task="open_drawer", obs_type="state", render_size=0)
+
+
 def test_egl_renderer_renders_or_raises_a_clear_error():
     try:
         env = CalvinEnv(task="open_drawer", renderer="egl")
