@@ -55,29 +55,33 @@ def run(command: list[str], log: Path, threads: int | None = None) -> None:
         raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
 
 
+def eval_command(
+    settings: EvalSettings, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language"
+) -> list[str]:
+    """The lerobot-eval command of `evaluate`."""
+    return [
+        str(BIN / "lerobot-eval"),
+        f"--policy.path={checkpoint}",
+        f"--policy.device={settings.device}",
+        "--env.type=calvin",
+        f"--env.task={task}",
+        f"--env.scene={settings.scene}",
+        f"--env.obs_type={'pixels_agent_pos' if settings.cameras else 'state'}",
+        f"--env.goal_type={goal_type}",
+        f"--env.render_size={settings.video_size}",
+        f"--eval.n_episodes={n_episodes}",
+        f"--eval.batch_size={min(settings.batch_size, n_episodes)}",
+        f"--seed={settings.seed}",
+        f"--output_dir={out}",
+    ]
+
+
 def evaluate(
     settings: EvalSettings, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language"
 ) -> dict:
     """lerobot-eval of `checkpoint` on `task` (long_horizon or a suite) for `n_episodes`, into `out`."""
     if not (out / "eval_info.json").exists():
-        run(
-            [
-                str(BIN / "lerobot-eval"),
-                f"--policy.path={checkpoint}",
-                f"--policy.device={settings.device}",
-                "--env.type=calvin",
-                f"--env.task={task}",
-                f"--env.scene={settings.scene}",
-                f"--env.obs_type={'pixels_agent_pos' if settings.cameras else 'state'}",
-                f"--env.goal_type={goal_type}",
-                f"--env.render_size={settings.video_size}",
-                f"--eval.n_episodes={n_episodes}",
-                f"--eval.batch_size={min(settings.batch_size, n_episodes)}",
-                f"--seed={settings.seed}",
-                f"--output_dir={out}",
-            ],
-            out.parent / f"{out.name}.log",
-        )
+        run(eval_command(settings, checkpoint, task, n_episodes, out, goal_type), out.parent / f"{out.name}.log")
     return json.loads((out / "eval_info.json").read_text())
 
 

@@ -3,10 +3,12 @@ scripts/language_separability.py (evaluation sentences against our paraphrases, 
 
 import json
 
+import draccus
 import pytest
 from script_loader import load_script
 
 from gym_calvin import evaluation
+from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 
 
@@ -76,3 +78,18 @@ def test_main_job_timings_survive_a_resumed_run(tmp_path):
     table = main.format_timings({**timings, "learning curve": 600.0})
     assert "| play data | 4.2 |" in table and "| learning curve | 10.0 |" in table
     assert f"| data + training + evaluation | {(250.0 + timings['training']) / 60:.1f} |" in table
+
+
+def test_the_eval_commands_env_settings_are_the_calvin_env_configs(tmp_path):
+    """Every --env.* flag of the main job's lerobot-eval command parses into CalvinEnvConfig."""
+    settings = evaluation.EvalSettings(seed=1500, video_size=64)
+    command = evaluation.eval_command(settings, tmp_path, "open_drawer", 5, tmp_path / "out", "train_language")
+    flags = [arg.removeprefix("--env.") for arg in command if arg.startswith("--env.") and arg != "--env.type=calvin"]
+    config = draccus.parse(CalvinEnvConfig, args=[f"--{flag}" for flag in flags])
+    assert (config.task, config.goal_type, config.render_size, config.obs_type) == (
+        "open_drawer",
+        "train_language",
+        64,
+        "state",
+    )
+    assert "--seed=1500" in command and "--eval.batch_size=2" in command
