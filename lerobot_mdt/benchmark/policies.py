@@ -409,6 +409,7 @@ def multi_task_dit_bench(steps: int | None, sizes: Sizes, device: torch.device) 
 POLICIES: dict[str, Callable[[Sizes, torch.device], Bench]] = {
     "mdt_paper_d": partial(mdt_bench, "paper_d"),
     "mdt_code_mdt": partial(mdt_bench, "code_mdt"),
+    "mdt_code_mdtv": partial(mdt_bench, "code_mdtv"),
     "mdt_cpu": partial(mdt_bench, "cpu"),
     "diffusion_default": partial(diffusion_bench, None),
     "diffusion_ddim10": partial(diffusion_bench, 10),
