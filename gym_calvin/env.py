@@ -85,6 +85,9 @@ class CalvinEnv(gym.Env):
     goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence) or
     "train_language" (our first training paraphrase of the task instead: a policy that does better
     with it fails on language generalisation rather than control).
+
+    One class, as Gymnasium's own envs are (spaces, seeding, reset, step, rendering and the chain's
+    bookkeeping in one place), so it is longer than our other classes; the simulation is `sim/`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}

@@ -121,7 +121,10 @@ SCHEDULE_NAMES = ("exponential", "karras", "linear")
 @dataclass
 class MDTConfig(PreTrainedConfig):
     """MDT: a transformer encoder over goal + observation tokens, a causal transformer decoder that
-    denoises a chunk of actions with EDM, and a contrastive loss aligning image and language goals."""
+    denoises a chunk of actions with EDM, and a contrastive loss aligning image and language goals.
+
+    One dataclass with every setting a named field (LeRobot's draccus CLI sets them), as LeRobot's
+    in-tree policy configs are, so it is longer than our other classes."""
 
     preset: str = "paper_d"
 
