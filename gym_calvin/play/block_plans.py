@@ -47,8 +47,7 @@ CABINET_TURN_SIGMA = 0.03  # rad, the tool's heading about straight into the cab
 CABINET_GRASP_ABOVE = (0.008, 0.014)  # tool-centre point above a shelf block's centre: the fingertips clear the shelf
 PUSH_IN_TILT = (0.3, 0.45)  # rad the tool leans forward while pushing a block off the desk's front edge
 PUSH_DISTANCE = (0.13, 0.16)
-# Turn a block this far: CALVIN counts 60 degrees, and a margin past it leaves room for a policy's errors.
-ROTATE_ANGLE = (np.radians(85), np.radians(110))
+ROTATE_ANGLE = (np.radians(72), np.radians(105))  # past CALVIN's 60 degrees
 
 
 def _grasp_rotation(agent: Hand, color: str, preferred: float = PREFERRED_YAW, tilt: float = 0.0) -> Rotation:

@@ -22,9 +22,7 @@ from gym_calvin.sim.state import DRAWER, SLIDE_DOOR, SWITCH
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
-# The tool-centre point closes this far past the drawer handle's front face (the handle is 25 mm deep):
-# well inside the band in which the grasp holds, so that a policy imitating it has room for its errors.
-DRAWER_GRASP_DEPTH = (0.004, 0.01)
+DRAWER_GRASP_SHORT = (0.0, 0.006)  # the tool-centre point closes this far short of the handle's front face
 SWITCH_YAW = 0.0  # fingers close along the switch's axis (or at SWITCH_YAW + pi: the hand is symmetric)
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
 # CALVIN task thresholds the plans aim past (tasks.py).
@@ -93,7 +91,7 @@ def _open_drawer(agent: Hand) -> Iterator[np.ndarray]:
     rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", agent.rng.normal(0.0, 0.05))
     front_y = handle[1] - size[1] / 2
     x = handle[0] + agent.rng.uniform(-0.03, 0.03)
-    grasp = np.array([x, front_y + agent.rng.uniform(*DRAWER_GRASP_DEPTH), handle[2]])
+    grasp = np.array([x, front_y - agent.rng.uniform(*DRAWER_GRASP_SHORT), handle[2]])
     yield from approach_front(agent, grasp - (0.0, agent.rng.uniform(0.06, 0.1), 0.0), rotation)
     yield from agent.move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
     yield from agent.grip(CLOSE)
