@@ -79,16 +79,11 @@ def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monk
     assert set(table["per_task"]) == set(chains[0][1]) | set(chains[1][1])
 
 
-def test_the_env_configs_render_size_reaches_the_envs_video_frames():
+def test_the_env_configs_render_size_reaches_the_envs_video_frames(closing):
     envs = CalvinEnvConfig(task="open_drawer", obs_type="state", render_size=48).create_envs(n_envs=1)
-    try:
-        vec = next(iter(envs["calvin_tasks"].values()))
-        vec.reset(seed=[0])
-        assert vec.call("render")[0].shape == (48, 48, 3)
-    finally:
-        for suite in envs.values():
-            for vec in suite.values():
-                vec.close()
+    vec = closing(envs["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    vec.reset(seed=[0])
+    assert vec.call("render")[0].shape == (48, 48, 3)
     with pytest.raises(ValueError, match="render_size"):
         CalvinEnvConfig(task="open_drawer", render_size=-1)
 
