@@ -284,12 +284,15 @@ class MDTPolicy(PreTrainedPolicy):
             context = None if cache is not None else model.context(goal_token, obs_tokens, sigma)
             return edm_denoised(x, model.denoiser_output(x, sigma, context, cache), sigma, config.sigma_data)
 
-        action_dim = config.action_feature.shape[0]
-        x = torch.randn(obs_tokens.shape[0], config.chunk_size, action_dim, device=obs_tokens.device) * config.sigma_max
-        sampler = get_sampler(config.sampler)
-        if config.sampler == "euler_ancestral":
-            return sampler(denoise, x, sigmas, eta=config.ancestral_eta)
-        return sampler(denoise, x, sigmas)
+        return self.sample_chunk(denoise, obs_tokens.shape[0], sigmas)
+
+    def sample_chunk(self, denoise, batch_size: int, sigmas: Tensor) -> Tensor:
+        """(batch_size, chunk_size, action_dim) drawn from noise at sigma_max by the configured
+        sampler over `sigmas` with `denoise(x, sigma)`."""
+        c = self.config
+        x = torch.randn(batch_size, c.chunk_size, c.action_feature.shape[0], device=sigmas.device) * c.sigma_max
+        options = {"eta": c.ancestral_eta} if c.sampler == "euler_ancestral" else {}
+        return get_sampler(c.sampler)(denoise, x, sigmas, **options)
 
     def inference_sigmas(self, device: torch.device | None = None) -> Tensor:
         """The sampling schedule: num_inference_steps noise levels from sigma_max down, then 0."""

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from lerobot_mdt.benchmark.policies import ACTION_DIM, Bench
 from lerobot_mdt.benchmark.timing import Timer, count_flops
-from lerobot_mdt.edm import edm_denoised, get_sampler
+from lerobot_mdt.edm import edm_denoised
 
 
 def measure_inference(bench: Bench, timer: Timer, repeats: int, peak_flops: float) -> dict:
@@ -61,8 +61,7 @@ def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
         return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
 
     device = next(v for v in batch.values() if isinstance(v, Tensor)).device
-    x = torch.randn(1, config.chunk_size, config.action_feature.shape[0], device=device) * config.sigma_max
-    return get_sampler(config.sampler)(denoise, x, policy.inference_sigmas(device))
+    return policy.sample_chunk(denoise, 1, policy.inference_sigmas(device))
 
 
 def mdt_chunk_without_decoder_cache(policy, batch: dict) -> Tensor:
@@ -76,8 +75,7 @@ def mdt_chunk_without_decoder_cache(policy, batch: dict) -> Tensor:
     def denoise(x: Tensor, sigma: Tensor) -> Tensor:
         return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
 
-    x = torch.randn(1, config.chunk_size, config.action_feature.shape[0], device=context.device) * config.sigma_max
-    return get_sampler(config.sampler)(denoise, x, policy.inference_sigmas(context.device))
+    return policy.sample_chunk(denoise, 1, policy.inference_sigmas(context.device))
 
 
 def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
