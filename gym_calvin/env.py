@@ -12,8 +12,11 @@ language goals.
 
 Action (7): relative (default) `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by
 0.02 m / 0.05 rad and added to an internal target pose that starts at the measured tool pose;
-or absolute `[x, y, z, roll, pitch, yaw, gripper]`. Values outside the action space are clipped
-to it; the gripper opens for a positive value and closes otherwise.
+or absolute `[x, y, z, roll, pitch, yaw, gripper]` (CALVIN's `actions`: the target pose itself),
+or "absolute_rotvec" `[x, y, z, rx, ry, rz, gripper]`, the same target with its orientation as the
+rotation vector from the neutral tool orientation (`gym_calvin.sim.orientation`: continuous where
+Euler angles wrap at +-pi, the form to learn absolute targets in). Values outside the action space
+are clipped to it; the gripper opens for a positive value and closes otherwise.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
+from gym_calvin.sim.orientation import euler_from_rotvec
 from gym_calvin.sim.robot import PandaRobot
 from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM, to_rgb_order
@@ -39,7 +43,7 @@ from gym_calvin.sim.state import SceneState
 ROBOT_OBS_DIM = 15
 ACTION_DIM = 7
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
-ACTION_MODES = ("relative", "absolute")
+ACTION_MODES = ("relative", "absolute", "absolute_rotvec")
 RENDERERS = ("tiny", "egl")
 LANGUAGE_GOAL_TYPES = ("language", "train_language")
 # No task: the episode never ends and earns no reward (the play agent and the goal renderer run
@@ -58,8 +62,10 @@ STATIC_CAMERA = {
 }
 GRIPPER_CAMERA = {"size": 84, "fov": 75.0, "near": 0.01, "far": 2.0}
 
-# Bounds of absolute actions (our design): a box around the reachable part of the desk.
-ABSOLUTE_LOW = np.array([-0.6, -0.7, 0.25, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
+# Bounds of absolute actions (our design): a box around the reachable part of the desk, down to
+# the floor (the tool goes below the desk top inside the open drawer), and every orientation (a
+# rotation vector's components lie in [-pi, pi] as Euler angles do).
+ABSOLUTE_LOW = np.array([-0.6, -0.7, 0.0, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
 ABSOLUTE_HIGH = np.array([0.6, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.float32)
 # Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
 GRASPED_BLOCK_OPENING = BLOCK_HEIGHT
@@ -338,8 +344,10 @@ class CalvinEnv(gym.Env):
         action = np.clip(action, self.action_space.low, self.action_space.high)
         if self.action_mode == "relative":
             self._robot.apply_relative(action)
-        else:
+        elif self.action_mode == "absolute":
             self._robot.apply_absolute(action)
+        else:
+            self._robot.apply_absolute(np.r_[action[:3], euler_from_rotvec(action[3:6]), action[6]])
         for _ in range(SUBSTEPS):
             self._p.stepSimulation()
         self._scene.update_lights()

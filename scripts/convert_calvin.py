@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from gym_calvin.data.convert import convert
+from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.sim.assets import SCENES
 
 
@@ -31,6 +32,13 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="force the scene of every frame instead of scene_info.npy",
     )
+    parser.add_argument(
+        "--action-mode",
+        choices=tuple(ACTION_NAMES_OF_MODE),
+        default="relative",
+        help="the env action mode of the action column: CALVIN's rel_actions, or its absolute actions (Euler "
+        "angles, or absolute_rotvec: a rotation vector)",
+    )
     args = parser.parse_args(argv)
     try:
         summary = convert(
@@ -41,6 +49,7 @@ def main(argv: list[str] | None = None) -> None:
             max_episodes=args.max_episodes,
             overwrite=args.overwrite,
             scene=args.scene,
+            action_mode=args.action_mode,
         )
     except (FileNotFoundError, FileExistsError, ValueError) as exc:
         sys.exit(f"error: {exc}")

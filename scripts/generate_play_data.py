@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.play.generate import CALVIN_D_WINDOWS_PER_FRAME, DEFAULT_EPISODE_LENGTH, generate
 from gym_calvin.sim.assets import SCENES
@@ -37,6 +38,13 @@ def main(argv: list[str] | None = None) -> None:
         default="calvin",
         help="what a completed task's window covers: CALVIN's last 64 frames, or also the agent's whole attempt",
     )
+    parser.add_argument(
+        "--action-mode",
+        choices=tuple(ACTION_NAMES_OF_MODE),
+        default="relative",
+        help="the env action mode of the action column: CALVIN's rel_actions, or the absolute tool pose (Euler "
+        "angles, or absolute_rotvec: a rotation vector)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--state-only", action="store_true", help="no cameras: state, env state and actions only")
     parser.add_argument("--workers", type=int, default=1, help="processes generating episodes")
@@ -52,6 +60,7 @@ def main(argv: list[str] | None = None) -> None:
             episode_length=args.episode_length,
             labelled_fraction=args.labelled_fraction,
             language_windows=args.language_windows,
+            action_mode=args.action_mode,
             seed=args.seed,
             cameras=not args.state_only,
             workers=args.workers,

@@ -24,6 +24,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.evaluation import (
     BIN,
     EvalSettings,
@@ -53,6 +54,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--frames", type=int, default=150_000, help="play-data frames to generate")
     parser.add_argument("--cameras", action="store_true", help="record and train on both cameras")
     parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
+    parser.add_argument(
+        "--action-mode",
+        choices=tuple(ACTION_NAMES_OF_MODE),
+        default="absolute_rotvec",
+        help="what the policy learns and the env executes: the absolute tool pose with a rotation vector "
+        "(default, RESULTS.md), with Euler angles, or CALVIN's relative actions",
+    )
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--device", default="cpu")
@@ -107,6 +115,7 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
         "--policy.binary_gripper=true",  # CALVIN's gripper action is exactly +-1
         "--env.type=calvin",
         f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
+        f"--env.action_mode={args.action_mode}",
         f"--env_eval_freq={args.steps + 1}",
         f"--dataset.repo_id=local/{dataset.name}",
         f"--dataset.root={dataset.absolute()}",
@@ -149,8 +158,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
-    dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}"
-    train_dir = out / f"train_{args.preset}_{args.steps}"
+    dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
+    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}"
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -166,6 +175,7 @@ def main(argv: list[str] | None = None) -> None:
                 scene=args.scene,
                 num_frames=args.frames,
                 cameras=args.cameras,
+                action_mode=args.action_mode,
                 seed=args.seed,
                 workers=args.data_workers,
             )
@@ -210,8 +220,8 @@ def main(argv: list[str] | None = None) -> None:
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
             (
-                f"dataset: {dataset} ({args.frames} frames, seed {args.seed}), {args.steps} steps x batch "
-                f"{args.batch_size}; chains from evaluation seed {args.eval_seed}"
+                f"dataset: {dataset} ({args.frames} frames, seed {args.seed}, {args.action_mode} actions), "
+                f"{args.steps} steps x batch {args.batch_size}; chains from evaluation seed {args.eval_seed}"
             ),
             *sections,
             "## Where the minutes went\n\n" + format_timings(timings),

@@ -86,10 +86,21 @@ def test_the_eval_commands_env_settings_are_the_calvin_env_configs(tmp_path):
     command = evaluation.eval_command(settings, tmp_path, "open_drawer", 5, tmp_path / "out", "train_language")
     flags = [arg.removeprefix("--env.") for arg in command if arg.startswith("--env.") and arg != "--env.type=calvin"]
     config = draccus.parse(CalvinEnvConfig, args=[f"--{flag}" for flag in flags])
-    assert (config.task, config.goal_type, config.render_size, config.obs_type) == (
+    assert (config.task, config.goal_type, config.render_size, config.obs_type, config.action_mode) == (
         "open_drawer",
         "train_language",
         64,
         "state",
+        "relative",  # a checkpoint without train_config.json: CALVIN's relative actions
     )
     assert "--seed=1500" in command and "--eval.batch_size=2" in command
+
+
+def test_a_checkpoint_is_evaluated_in_the_action_mode_it_was_trained_for(tmp_path):
+    (tmp_path / "train_config.json").write_text(
+        json.dumps({"env": {"type": "calvin", "action_mode": "absolute_rotvec"}})
+    )
+    command = evaluation.eval_command(evaluation.EvalSettings(), tmp_path, "long_horizon", 10, tmp_path / "out")
+    assert "--env.action_mode=absolute_rotvec" in command
+    (tmp_path / "train_config.json").write_text(json.dumps({"env": None}))  # trained without an env config
+    assert evaluation.trained_action_mode(tmp_path) == "relative"

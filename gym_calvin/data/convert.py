@@ -264,11 +264,13 @@ def convert(
     max_episodes: int | None = None,
     overwrite: bool = False,
     scene: str | None = None,
+    action_mode: str = "relative",
 ) -> ConversionSummary:
     """Convert the CALVIN split at `input_dir` into a play dataset at `output_root`.
 
     All metadata is checked before the first frame is read; `output_root` only appears once the
-    dataset is complete.
+    dataset is complete. `action_mode` chooses the `action` column: CALVIN's rel_actions, or its
+    absolute `actions` in that mode's form (`PlayDatasetWriter`).
     """
     split_dir = Path(input_dir)
     if not split_dir.is_dir():
@@ -286,7 +288,9 @@ def convert(
     began = time.perf_counter()
     total = sum(segment.num_frames for segment in segments)
     with (
-        PlayDatasetWriter(output_root, repo_id, cameras=True, depth=depth, overwrite=overwrite) as writer,
+        PlayDatasetWriter(
+            output_root, repo_id, cameras=True, depth=depth, action_mode=action_mode, overwrite=overwrite
+        ) as writer,
         tqdm(total=total, unit="frame", desc="converting CALVIN") as progress,
     ):
         for segment, segment_windows in zip(segments, windows[: len(segments)], strict=True):

@@ -6,7 +6,7 @@ where no labelled window covers it) and the labelled windows themselves live in 
 from the real CALVIN dataset (scripts/convert_calvin.py) and the scripted play agent both write
 through `PlayDatasetWriter`, so they produce identical features, names and side files.
 
-This module needs LeRobot and pandas only (no simulator).
+This module needs LeRobot, pandas and SciPy only (no simulator).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import pandas as pd
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 
+from gym_calvin.sim.orientation import rotvec_from_euler
 from gym_calvin.sim.state import BLOCK_COLORS
 
 FPS = 30  # CALVIN records play data and controls the robot at 30 Hz (calvin_env control_freq)
@@ -66,6 +67,14 @@ ENVIRONMENT_STATE_NAMES = ("slider", "drawer", "button", "switch", "lightbulb", 
 ACTION_NAMES = ("rel_x", "rel_y", "rel_z") + tuple(f"rel_{axis}" for axis in _EULER) + ("gripper",)
 # CALVIN actions (7): the absolute tool pose and gripper command.
 ABSOLUTE_ACTION_NAMES = ("tcp_x", "tcp_y", "tcp_z") + tuple(f"tcp_{axis}" for axis in _EULER) + ("gripper",)
+# The absolute tool pose with its orientation as a rotation vector (gym_calvin.sim.orientation).
+ABSOLUTE_ROTVEC_ACTION_NAMES = ("tcp_x", "tcp_y", "tcp_z", "rotvec_x", "rotvec_y", "rotvec_z", "gripper")
+# The `action` column of a dataset written for each of CalvinEnv's action modes.
+ACTION_NAMES_OF_MODE = {
+    "relative": ACTION_NAMES,
+    "absolute": ABSOLUTE_ACTION_NAMES,
+    "absolute_rotvec": ABSOLUTE_ROTVEC_ACTION_NAMES,
+}
 
 LANGUAGE_ANNOTATIONS_PATH = Path("meta") / "language_annotations.parquet"
 LANGUAGE_ANNOTATION_COLUMNS = (
@@ -96,8 +105,23 @@ def video_encoder() -> RGBEncoderConfig:
     return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv420p", g=2, crf=18, preset="fast", fast_decode=1)
 
 
-def play_features(cameras: bool = True, depth: bool = False) -> dict[str, dict]:
-    """The LeRobot feature spec of a play dataset (cameras omitted for state-only data)."""
+def action_in_mode(absolute_action: np.ndarray, action_mode: str) -> np.ndarray:
+    """An absolute action (7: tool xyz, Euler xyz, gripper) as the env's `action_mode` takes it
+    ("absolute" or "absolute_rotvec"; relative actions depend on the measured pose too)."""
+    absolute_action = np.asarray(absolute_action, dtype=np.float32)
+    if action_mode == "absolute":
+        return absolute_action
+    if action_mode == "absolute_rotvec":
+        rotvec = rotvec_from_euler(absolute_action[..., 3:6]).astype(np.float32)
+        return np.concatenate([absolute_action[..., :3], rotvec, absolute_action[..., 6:]], axis=-1)
+    raise ValueError(f"no absolute form for action_mode {action_mode!r}; valid: absolute, absolute_rotvec")
+
+
+def play_features(cameras: bool = True, depth: bool = False, action_mode: str = "relative") -> dict[str, dict]:
+    """The LeRobot feature spec of a play dataset (cameras omitted for state-only data) whose
+    `action` column is in the env's `action_mode`."""
+    if action_mode not in ACTION_NAMES_OF_MODE:
+        raise ValueError(f"unknown action_mode {action_mode!r}; valid: {', '.join(ACTION_NAMES_OF_MODE)}")
     features: dict[str, dict] = {}
     if cameras:
         for key, shape in ((STATIC_IMAGE, STATIC_IMAGE_SHAPE), (GRIPPER_IMAGE, GRIPPER_IMAGE_SHAPE)):
@@ -105,7 +129,7 @@ def play_features(cameras: bool = True, depth: bool = False) -> dict[str, dict]:
     for key, names in (
         (STATE, STATE_NAMES),
         (ENVIRONMENT_STATE, ENVIRONMENT_STATE_NAMES),
-        (ACTION, ACTION_NAMES),
+        (ACTION, ACTION_NAMES_OF_MODE[action_mode]),
         (ABSOLUTE_ACTION, ABSOLUTE_ACTION_NAMES),
     ):
         features[key] = {"dtype": "float32", "shape": (len(names),), "names": list(names)}
@@ -195,11 +219,13 @@ class PlayDatasetWriter:
         *,
         cameras: bool = True,
         depth: bool = False,
+        action_mode: str = "relative",
         overwrite: bool = False,
     ):
         self.root = Path(root).absolute()
         self.repo_id = repo_id
-        self.features = play_features(cameras=cameras, depth=depth)
+        self.features = play_features(cameras=cameras, depth=depth, action_mode=action_mode)
+        self.action_mode = action_mode
         self.overwrite = overwrite
         self.num_episodes = 0
         self.num_frames = 0
@@ -256,9 +282,12 @@ class PlayDatasetWriter:
             self._restore_sigterm()
 
     def add_frame(self, frame: Mapping[str, np.ndarray]) -> None:
-        """Append one frame (a value for every feature key) to the current episode."""
+        """Append one frame (a value for every feature key, `action` as CALVIN's rel_actions) to the
+        current episode; other action modes store `absolute_action` in their form as `action`."""
         dataset = self._require_open()
         validated = self._validate_frame(frame)
+        if self.action_mode != "relative":
+            validated[ACTION] = action_in_mode(validated[ABSOLUTE_ACTION], self.action_mode)
         # The task is only known once the episode's windows are; save_episode() fills it in.
         dataset.add_frame({**validated, "task": ""})
         self._episode_frames += 1

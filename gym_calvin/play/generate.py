@@ -5,7 +5,9 @@ and chains random applicable tasks (CALVIN's symbolic state machine, read off th
 after every task) back to back at 30 Hz. Each frame records robot_obs (observation.state),
 scene_obs with the blocks as red, blue, pink (observation.environment_state), CALVIN's
 rel_actions (action, exactly what the env executed) and the absolute tool-pose action
-(absolute_action), plus the static and gripper images unless `cameras` is False.
+(absolute_action), plus the static and gripper images unless `cameras` is False. With another
+`action_mode` of the env, `action` is the absolute tool pose in that mode's form
+(`gym_calvin.data.dataset.action_in_mode`), the actions to train a policy for that mode on.
 
 Sparse language as in CALVIN: a completed task can get a window ending at the first frame that
 shows it done, labelled with a random training paraphrase; the window spans CALVIN's 64 frames, or
@@ -62,6 +64,7 @@ def generate(
     episode_length: int = DEFAULT_EPISODE_LENGTH,
     labelled_fraction: float = CALVIN_D_WINDOWS_PER_FRAME,
     language_windows: str = "calvin",
+    action_mode: str = "relative",
     seed: int = 0,
     cameras: bool = True,
     workers: int = 1,
@@ -90,7 +93,9 @@ def generate(
     bar = tqdm(total=target, unit="frame" if num_frames is not None else "episode", disable=not progress)
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
-        with PlayDatasetWriter(output_root, repo_id, cameras=cameras, overwrite=overwrite) as writer:
+        with PlayDatasetWriter(
+            output_root, repo_id, cameras=cameras, action_mode=action_mode, overwrite=overwrite
+        ) as writer:
             done = frames = 0
             completed_tasks: Counter[str] = Counter()
             while done < target:
