@@ -10,6 +10,7 @@ from script_loader import load_script
 from gym_calvin.data import convert as convert_calvin
 from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
+    ABSOLUTE_ROTVEC_ACTION_NAMES,
     ACTION,
     ENVIRONMENT_STATE,
     GRIPPER_DEPTH,
@@ -17,6 +18,7 @@ from gym_calvin.data.dataset import (
     STATE,
     STATIC_DEPTH,
     STATIC_IMAGE,
+    action_in_mode,
     read_language_annotations,
 )
 from gym_calvin.sim.assets import block_order
@@ -303,3 +305,19 @@ def test_existing_output_is_replaced_only_with_overwrite(split, converted, tmp_p
     convert_calvin.convert(split, root, REPO_ID, max_episodes=2, overwrite=True)
     assert LeRobotDataset(REPO_ID, root=root).meta.total_episodes == 2
     assert no_partial_dirs(tmp_path)
+
+
+def test_cli_writes_calvins_absolute_actions_as_rotation_vectors(tmp_path):
+    split = write_calvin_split(tmp_path / "validation", scene_info=None, scene="D")
+    root = tmp_path / "out"
+    args = ["--input", str(split), "--output-root", str(root), "--repo-id", REPO_ID, "--max-episodes", "1"]
+    convert_calvin_cli.main([*args, "--action-mode", "absolute_rotvec"])
+    dataset = LeRobotDataset(REPO_ID, root=root)
+    assert dataset.meta.features[ACTION]["names"] == list(ABSOLUTE_ROTVEC_ACTION_NAMES)
+    for index, frame_id in enumerate(calvin_ids(num_segments=1)):
+        with np.load(convert_calvin.frame_path(split, frame_id)) as source:
+            actions = source["actions"].astype(np.float32)
+        np.testing.assert_allclose(
+            dataset[index][ACTION].numpy(), action_in_mode(actions, "absolute_rotvec"), atol=1e-6
+        )
+        np.testing.assert_array_equal(dataset[index][ABSOLUTE_ACTION].numpy(), actions)

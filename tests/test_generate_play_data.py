@@ -16,6 +16,7 @@ from gym_calvin.data.dataset import (
     STATE,
     STATIC_IMAGE,
     LanguageWindow,
+    action_in_mode,
     play_features,
     read_language_annotations,
 )
@@ -212,3 +213,19 @@ def test_bad_arguments_raise_clear_errors(generator, tmp_path):
     with pytest.raises(ValueError, match="labelled_fraction"):
         generator.generate(tmp_path / "x", "test/x", num_frames=10, labelled_fraction=2.0)
     assert not (tmp_path / "x").exists()
+
+
+def test_absolute_rotvec_data_is_the_same_play_with_the_absolute_pose_as_action(script, tmp_path):
+    def run(mode: str) -> LeRobotDataset:
+        root = tmp_path / mode
+        args = ["--output-root", str(root), "--repo-id", "test/play", "--num-frames", "200", "--episode-length", "200"]
+        script.main([*args, "--state-only", "--seed", "4", "--action-mode", mode])
+        return LeRobotDataset("test/play", root=root)
+
+    relative, rotvec = run("relative"), run("absolute_rotvec")
+    absolute = np.stack(relative.hf_dataset[ABSOLUTE_ACTION])
+    np.testing.assert_array_equal(np.stack(rotvec.hf_dataset[ABSOLUTE_ACTION]), absolute)
+    np.testing.assert_array_equal(np.stack(rotvec.hf_dataset[STATE]), np.stack(relative.hf_dataset[STATE]))
+    np.testing.assert_allclose(
+        np.stack(rotvec.hf_dataset[ACTION]), action_in_mode(absolute, "absolute_rotvec"), atol=1e-6
+    )
