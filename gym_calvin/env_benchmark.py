@@ -28,9 +28,11 @@ def _mean_ms(seconds: list[float]) -> float:
     return 1e3 * float(np.mean(seconds))
 
 
-def measure_env(scene: str = "D", obs_type: str = "pixels_agent_pos", steps: int = 300, seed: int = 0) -> dict:
+def measure_env(
+    scene: str = "D", obs_type: str = "pixels_agent_pos", steps: int = 300, seed: int = 0, renderer: str = "tiny"
+) -> dict:
     """Steps/s, reset time and a per-part breakdown (ms per step) for one observation type."""
-    env = CalvinEnv(scene=scene, task="long_horizon", obs_type=obs_type)
+    env = CalvinEnv(scene=scene, task="long_horizon", obs_type=obs_type, renderer=renderer)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-ACTION_SCALE, ACTION_SCALE, size=(steps, 7)).astype(np.float32)
     actions[:, 6] = np.sign(actions[:, 6])
@@ -82,6 +84,7 @@ def measure_env(scene: str = "D", obs_type: str = "pixels_agent_pos", steps: int
     return {
         "scene": scene,
         "obs_type": obs_type,
+        "renderer": renderer,
         "steps": steps,
         "steps_per_s": steps_per_s,
         "reset_ms": _mean_ms(reset_s),

@@ -57,9 +57,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--action-mode",
         choices=tuple(ACTION_NAMES_OF_MODE),
-        default="absolute_rotvec",
-        help="what the policy learns and the env executes: the absolute tool pose with a rotation vector "
-        "(default, RESULTS.md), with Euler angles, or CALVIN's relative actions",
+        default="relative",
+        help="what the policy learns and the env executes: CALVIN's relative actions, or the absolute tool pose "
+        "with Euler angles or with a rotation vector (RESULTS.md compares them)",
     )
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
