@@ -2,7 +2,7 @@
 in memory (`lerobot_mdt.train_in_memory.InMemoryStateDataset`), in one process, as lerobot-train
 loads them (shuffled batches, MDT's 10-action chunk, `--num_workers=0`).
 
-    .venv/bin/python scripts/benchmark_loader.py outputs/main/play_D_150000 --batches 40
+    .venv/bin/python scripts/benchmark_loader.py outputs/main/play_D_150000_relative --batches 40
 """
 
 from __future__ import annotations
