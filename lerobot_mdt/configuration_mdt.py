@@ -239,6 +239,10 @@ class MDTConfig(PreTrainedConfig):
     # Weight of the language-goal pass's mean loss against the image-goal pass's; 1.0 mirrors the
     # code's 50/50 language/image sub-batches at any label density.
     language_loss_weight: float = 1.0
+    # Share of each batch that the image-goal pass denoises (a random subset; 1.0: every sample, as
+    # the code's image sub-batch). Below 1 the pass still encodes every sample, so the alignment
+    # keeps its pairs, but its decoder, most of a step's compute, runs on fewer samples.
+    image_goal_fraction: float = 1.0
 
     # Optimiser (docs/mdt.md: AdamW lr 1e-4, betas (0.9, 0.9); weight decay 1e-3 for the transformer
     # in the paper, 0.05 in the code, 1e-6 for the rest; warm-up then cosine). lr: preset.
@@ -304,6 +308,8 @@ class MDTConfig(PreTrainedConfig):
             raise ValueError(f"n_action_steps ({self.n_action_steps}) must be in [1, chunk_size={self.chunk_size}]")
         if self.n_obs_steps != 1:
             raise ValueError("MDT uses one observation frame per camera (n_obs_steps must be 1)")
+        if not 0 < self.image_goal_fraction <= 1:
+            raise ValueError(f"image_goal_fraction ({self.image_goal_fraction}) must be in (0, 1]")
         if self.num_inference_steps < 1:
             raise ValueError("num_inference_steps must be >= 1")
         if not 0 < self.sigma_min < self.sigma_max:

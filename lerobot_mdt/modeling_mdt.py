@@ -350,8 +350,11 @@ class MDTPolicy(PreTrainedPolicy):
         )
         if use_image_goal:
             goal = self.model.image_goal_token(self._image_goal_input(batch, augment=True))
-            image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, sigma, valid)
-            passes.append((1.0, torch.arange(actions.shape[0], device=actions.device), image_loss))
+            rows = self._image_goal_rows(actions.shape[0], actions.device)
+            image_loss, image_aware = self._score_matching(goal, obs_tokens, actions, sigma, valid, rows)
+            passes.append(
+                (1.0, torch.arange(actions.shape[0], device=actions.device) if rows is None else rows, image_loss)
+            )
             info["loss_image_goal"] = image_loss.mean().item()
         idx = has_language.nonzero(as_tuple=True)[0]
         if len(idx):
@@ -376,13 +379,30 @@ class MDTPolicy(PreTrainedPolicy):
 
     # Pieces ----------------------------------------------------------------------------------
 
+    def _image_goal_rows(self, batch_size: int, device: torch.device) -> Tensor | None:
+        """The samples the image-goal pass denoises: all (None), or a random `image_goal_fraction` of them."""
+        fraction = self.config.image_goal_fraction
+        if fraction == 1.0:
+            return None
+        count = max(1, round(fraction * batch_size))
+        return torch.randperm(batch_size, device=device)[:count].sort().values
+
     def _score_matching(
-        self, goal_token: Tensor, obs_tokens: Tensor, actions: Tensor, sigma: Tensor, valid: Tensor
+        self,
+        goal_token: Tensor,
+        obs_tokens: Tensor,
+        actions: Tensor,
+        sigma: Tensor,
+        valid: Tensor,
+        rows: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Per-sample EDM loss (B,) and the goal-aware token (B, D) of one goal pass at noise levels sigma (B,)."""
+        """One goal pass at noise levels sigma (B,): the EDM loss of the samples `rows` (R,; None: all)
+        and the goal-aware token of every sample (B, D). The encoder sees all B samples, the decoder R."""
         c = self.config
         x_noisy = actions + torch.randn_like(actions) * sigma.view(-1, 1, 1)
         context = self.model.context(goal_token, obs_tokens, sigma)
+        if rows is not None:
+            actions, x_noisy, sigma, valid, context = (t[rows] for t in (actions, x_noisy, sigma, valid, context))
         error = (
             self.model.denoiser_output(x_noisy, sigma, context)
             - edm_training_target(actions, x_noisy, sigma, c.sigma_data)

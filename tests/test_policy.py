@@ -315,14 +315,38 @@ def test_causal_cross_attention_flag_reaches_the_decoder():
     assert all(block.causal_cross_attention for block in model.decoder.blocks)
 
 
+def test_image_goal_fraction_denoises_a_subset_and_keeps_the_alignment():
+    policy, pre, _ = tiny_policy("cpu", image_goal_fraction=0.25)
+    batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer", "push the block"] + [""] * 6))
+    decoded = []
+    policy.model.action_out.register_forward_hook(lambda module, inputs, output: decoded.append(output.shape[0]))
+    loss, info = policy.forward(batch)
+    assert decoded == [2, 2]  # image pass: 2 of 8 samples; language pass: the 2 labelled ones
+    assert "loss_alignment" in info and torch.isfinite(loss)
+    loss.backward()
+    assert sum(p.grad.abs().sum() for p in policy.model.image_goal.parameters()) > 0
+
+    decoded.clear()
+    full, _, _ = tiny_policy("cpu")
+    full.model.action_out.register_forward_hook(lambda module, inputs, output: decoded.append(output.shape[0]))
+    full.forward(batch)
+    assert decoded == [8, 2]
+
+
+@pytest.mark.parametrize("fraction", [0.0, -0.5, 1.5])
+def test_image_goal_fraction_outside_zero_one_is_refused(fraction):
+    with pytest.raises(ValueError, match="image_goal_fraction"):
+        tiny_config("cpu", image_goal_fraction=fraction)
+
+
 @pytest.mark.parametrize("weight", [1.0, 3.0])
 def test_image_and_language_passes_are_averaged_like_the_code_sub_batches(weight):
     policy, pre, _ = tiny_policy("cpu", language_loss_weight=weight, use_goal_alignment=False)
     batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer"] + [""] * 7))
     calls = iter([2.0, 5.0])  # image pass first (all 8 samples), then the language pass (1 sample)
 
-    def fixed_losses(goal_token, obs_tokens, actions, sigma, valid):
-        return torch.full((actions.shape[0],), next(calls)), None
+    def fixed_losses(goal_token, obs_tokens, actions, sigma, valid, rows=None):
+        return torch.full((actions.shape[0] if rows is None else len(rows),), next(calls)), None
 
     policy._score_matching = fixed_losses
     loss, info = policy.forward(batch)
