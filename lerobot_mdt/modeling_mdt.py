@@ -401,6 +401,7 @@ class MDTPolicy(PreTrainedPolicy):
         c = self.config
         x_noisy = actions + torch.randn_like(actions) * sigma.view(-1, 1, 1)
         context = self.model.context(goal_token, obs_tokens, sigma)
+        aware = self.model.goal_aware_token(context) if c.use_goal_alignment else None
         if rows is not None:
             actions, x_noisy, sigma, valid, context = (t[rows] for t in (actions, x_noisy, sigma, valid, context))
         error = (
@@ -409,7 +410,6 @@ class MDTPolicy(PreTrainedPolicy):
         ) ** 2
         mask = valid.unsqueeze(-1).to(error.dtype)
         per_sample = (error * mask).sum((1, 2)) / (mask.sum((1, 2)) * error.shape[-1]).clamp_min(1.0)
-        aware = self.model.goal_aware_token(context) if c.use_goal_alignment else None
         return per_sample, aware
 
     def _observation_inputs(

@@ -317,7 +317,8 @@ def test_causal_cross_attention_flag_reaches_the_decoder():
 
 def test_image_goal_fraction_denoises_a_subset_and_keeps_the_alignment():
     policy, pre, _ = tiny_policy("cpu", image_goal_fraction=0.25)
-    batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer", "push the block"] + [""] * 6))
+    # The labelled samples last: the alignment needs their image-goal tokens, whichever rows are denoised.
+    batch = pre(raw_batch(policy.config, batch_size=8, tasks=[""] * 6 + ["open the drawer", "push the block"]))
     decoded = []
     policy.model.action_out.register_forward_hook(lambda module, inputs, output: decoded.append(output.shape[0]))
     loss, info = policy.forward(batch)
