@@ -1,6 +1,7 @@
 """A learning curve: evaluate the saved checkpoints of a `lerobot-train` run on CALVIN.
 
-    .venv/bin/python scripts/eval_checkpoints.py outputs/main/train_cpu_10000_relative --chains 50 --task-episodes 1
+    .venv/bin/python scripts/eval_checkpoints.py outputs/main/train_cpu_10000_relative_language_only \\
+        --chains 50 --task-episodes 1
 
 Each checkpoint (`checkpoints/<step>/pretrained_model`) runs the first N chains and, with
 --task-episodes, every one of the 34 tasks through `lerobot-eval` (each skipped when its

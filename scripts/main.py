@@ -45,6 +45,7 @@ from gym_calvin.protocol.results import (
     plot_table,
     task_suite_table,
 )
+from lerobot_mdt.configuration_mdt import GOAL_MODALITIES
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -60,6 +61,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default="relative",
         help="what the policy learns and the env executes: CALVIN's relative actions, or the absolute tool pose "
         "with Euler angles or with a rotation vector (RESULTS.md compares them)",
+    )
+    parser.add_argument(
+        "--goal-modalities",
+        choices=GOAL_MODALITIES,
+        default="language_only",
+        help="goals the policy trains on: language_only (the labelled windows: at the same training time the "
+        "better policy on this budget, RESULTS.md), both (MDT's language and goal-state passes)",
     )
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
@@ -116,6 +124,7 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
         "--env.type=calvin",
         f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
         f"--env.action_mode={args.action_mode}",
+        f"--policy.goal_modalities={args.goal_modalities}",
         f"--env_eval_freq={args.steps + 1}",
         f"--dataset.repo_id=local/{dataset.name}",
         f"--dataset.root={dataset.absolute()}",
@@ -159,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
     dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
-    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}"
+    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}"
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}

@@ -10,6 +10,7 @@ from script_loader import load_script
 from gym_calvin import evaluation
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
+from lerobot_mdt import MDTConfig
 
 
 def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
@@ -104,3 +105,14 @@ def test_a_checkpoint_is_evaluated_in_the_action_mode_it_was_trained_for(tmp_pat
     assert "--env.action_mode=absolute_rotvec" in command
     (tmp_path / "train_config.json").write_text(json.dumps({"env": None}))  # trained without an env config
     assert evaluation.trained_action_mode(tmp_path) == "relative"
+
+
+def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
+    """Every --policy.* flag of the main job's training command parses into MDTConfig, with the job's goals."""
+    main = load_script("main")
+    for argv, goals in (([], "language_only"), (["--goal-modalities", "both"], "both")):
+        args = main.parse_args(argv)
+        command, _ = main.train_command(args, tmp_path / "data", tmp_path / "train", save_freq=100)
+        flags = [arg.removeprefix("--policy.") for arg in command if arg.startswith("--policy.")]
+        config = draccus.parse(MDTConfig, args=[f"--{flag}" for flag in flags if not flag.startswith("type=")])
+        assert (config.preset, config.goal_modalities, config.binary_gripper) == ("cpu", goals, True)
