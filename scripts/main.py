@@ -69,6 +69,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="goals the policy trains on: language_only (the labelled windows: at the same training time the "
         "better policy on this budget, RESULTS.md), both (MDT's language and goal-state passes)",
     )
+    parser.add_argument(
+        "--policy-arg",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="an MDTConfig field for training, passed as --policy.FIELD=VALUE (repeatable; e.g. goal_sampling=uniform)",
+    )
+    parser.add_argument(
+        "--dataset",
+        type=Path,
+        help="train on this existing LeRobotDataset instead of generating play data (--frames is then unused)",
+    )
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--device", default="cpu")
@@ -104,7 +116,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "beside one torch thread; auto: in_memory without cameras",
     )
     parser.add_argument("--data-workers", type=int, default=os.cpu_count() or 1, help="processes generating play data")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for item in args.policy_arg:
+        field, sep, value = item.partition("=")
+        if not sep or not field or not value or field.startswith("-"):
+            parser.error(f"--policy-arg takes FIELD=VALUE (e.g. goal_sampling=uniform), got {item!r}")
+    if args.dataset is not None and not (args.dataset / "meta" / "info.json").is_file():
+        parser.error(f"--dataset {args.dataset} is not a LeRobotDataset (no meta/info.json)")
+    return args
 
 
 def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
@@ -125,6 +144,7 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
         f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
         f"--env.action_mode={args.action_mode}",
         f"--policy.goal_modalities={args.goal_modalities}",
+        *(f"--policy.{item}" for item in args.policy_arg),
         f"--env_eval_freq={args.steps + 1}",
         f"--dataset.repo_id=local/{dataset.name}",
         f"--dataset.root={dataset.absolute()}",
@@ -167,8 +187,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
-    dataset = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
-    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}"
+    generated = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
+    dataset = generated if args.dataset is None else args.dataset
+    overrides = "".join(f"_{item.replace('=', '-')}" for item in sorted(args.policy_arg))
+    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{overrides}"
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -229,7 +251,8 @@ def main(argv: list[str] | None = None) -> None:
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
             (
-                f"dataset: {dataset} ({args.frames} frames, seed {args.seed}, {args.action_mode} actions), "
+                f"dataset: {dataset} ({'given' if args.dataset else f'{args.frames} frames, seed {args.seed}'}, "
+                f"{args.action_mode} actions), "
                 f"{args.steps} steps x batch {args.batch_size}; chains from evaluation seed {args.eval_seed}"
             ),
             *sections,

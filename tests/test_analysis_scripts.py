@@ -116,3 +116,57 @@ def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
         flags = [arg.removeprefix("--policy.") for arg in command if arg.startswith("--policy.")]
         config = draccus.parse(MDTConfig, args=[f"--{flag}" for flag in flags if not flag.startswith("type=")])
         assert (config.preset, config.goal_modalities, config.binary_gripper) == ("cpu", goals, True)
+
+
+def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
+    """lerobot-eval's eval_info.json shape: per task id, the episodes' summed rewards."""
+    return {
+        "per_task": [
+            {"task_group": suite, "task_id": task_id, "metrics": {"sum_rewards": r, "successes": [x > 0 for x in r]}}
+            for task_id, r in per_episode
+        ]
+    }
+
+
+def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path):
+    ablations = load_script("ablations")
+    main = load_script("main")
+    dataset = tmp_path / "play"
+    (dataset / "meta").mkdir(parents=True)
+    (dataset / "meta" / "info.json").write_text("{}")
+    args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
+    for row, (goals, fields, seed) in ablations.ROWS.items():
+        job = main.parse_args(ablations.row_argv(args, row, dataset))
+        assert (job.dataset, job.goal_modalities, job.seed, job.curve_checkpoints) == (dataset, goals, seed, 0)
+        assert job.steps == (6000 if goals == "language_only" else 3000)
+        command, _ = main.train_command(job, dataset, tmp_path / "train", save_freq=job.steps)
+        flags = [a.removeprefix("--policy.") for a in command if a.startswith("--policy.") and a != "--policy.type=mdt"]
+        config = draccus.parse(MDTConfig, args=[f"--{flag}" for flag in flags])
+        assert config.goal_modalities == goals
+        for field in fields:
+            name, value = field.split("=")
+            assert str(getattr(config, name)).lower() == value
+    with pytest.raises(SystemExit):
+        main.parse_args(["--dataset", str(tmp_path / "missing")])
+    with pytest.raises(SystemExit):
+        main.parse_args(["--policy-arg", "goal_sampling"])
+
+
+def test_ablation_table_and_plot_from_finished_rows(tmp_path):
+    ablations = load_script("ablations")
+    for row, (completed, task_successes) in {"both": (1.0, 1), "language_only": (3.0, 2)}.items():
+        row_dir = tmp_path / row
+        for name, info in (
+            ("eval_chains", _eval_info("calvin", [(0, [completed, 0.0])])),
+            ("eval_tasks", _eval_info("calvin_tasks", [(0, [1.0] * task_successes + [0.0] * (2 - task_successes))])),
+        ):
+            (row_dir / name).mkdir(parents=True)
+            (row_dir / name / "eval_info.json").write_text(json.dumps(info))
+        (row_dir / "timings.json").write_text(json.dumps({"training": 600.0}))
+    results = {row: ablations.row_result(tmp_path / row, 1000) for row in ("both", "language_only")}
+    assert results["language_only"]["avg_len"] == 1.5 and results["both"]["avg_len"] == 0.5
+    assert results["language_only"]["task_success"] == 1.0 and results["both"]["task_success"] == 0.5
+    table = ablations.format_rows(results, {"both": 3000, "language_only": 6000})
+    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table.splitlines()
+    ablations.plot_rows(results, tmp_path / "rows.png")
+    assert (tmp_path / "rows.png").stat().st_size > 0
