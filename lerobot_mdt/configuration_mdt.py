@@ -319,6 +319,12 @@ class MDTConfig(PreTrainedConfig):
                 "goal_image_encoder='resnet18' encodes goal images with the static camera's ResNet-18, so it "
                 f"needs vision_encoder='resnet18' (got {self.vision_encoder!r}); use goal_image_encoder='clip'"
             )
+        if self.image_goal_fraction < 1 and self.goal_modalities == "language_only":
+            logging.warning(
+                "MDTConfig: image_goal_fraction=%s has no effect with goal_modalities='language_only' (no "
+                "image-goal pass)",
+                self.image_goal_fraction,
+            )
         if self.use_goal_alignment and self.goal_modalities != "both":
             logging.warning(
                 "MDTConfig: goal_modalities=%r trains on one goal modality, so there is no pair of goals to "

@@ -56,7 +56,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     """The main job's arguments for one row."""
     goals, fields, seed = ROWS[row]
-    steps = args.steps if goals == "language_only" else round(args.steps / BOTH_PASSES_STEP_COST)
+    steps = args.steps if goals == "language_only" else max(1, round(args.steps / BOTH_PASSES_STEP_COST))
     return [
         f"--output-dir={args.output_dir / row}",
         f"--dataset={dataset}",
@@ -72,12 +72,17 @@ def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     ]
 
 
-def row_result(row_dir: Path, eval_seed: int) -> dict:
-    """A finished row's numbers from the main job's evaluations and timings."""
-    chains = calvin_table(json.loads((row_dir / "eval_chains" / "eval_info.json").read_text()), seed=eval_seed)
-    tasks = task_suite_table(json.loads((row_dir / "eval_tasks" / "eval_info.json").read_text()))
-    timings = json.loads((row_dir / "timings.json").read_text())
+def row_result(job: argparse.Namespace) -> dict | None:
+    """A row's numbers from its main job's evaluations and timings; None while it is unfinished."""
+    paths = main_job.JobPaths.of(job)
+    chains_path, tasks_path = paths.chains / "eval_info.json", paths.tasks / "eval_info.json"
+    if not (chains_path.exists() and tasks_path.exists()):
+        return None
+    chains = calvin_table(json.loads(chains_path.read_text()), seed=job.eval_seed)
+    tasks = task_suite_table(json.loads(tasks_path.read_text()))
+    timings = json.loads((job.output_dir / "timings.json").read_text())
     return {
+        "steps": job.steps,
         "success_rates": chains["success_rates"],
         "avg_len": chains["avg_len"],
         "task_success": tasks["mean_rate"],
@@ -85,7 +90,7 @@ def row_result(row_dir: Path, eval_seed: int) -> dict:
     }
 
 
-def format_rows(results: dict[str, dict], steps: dict[str, int]) -> str:
+def format_rows(results: dict[str, dict]) -> str:
     lines = [
         "| row | steps | training minutes | SR 1 / 2 / 3 / 4 / 5 | average length | single tasks |",
         "|---|---|---|---|---|---|",
@@ -93,7 +98,7 @@ def format_rows(results: dict[str, dict], steps: dict[str, int]) -> str:
     for row, r in results.items():
         rates = " / ".join(f"{100 * rate:.0f}%" for rate in r["success_rates"])
         lines.append(
-            f"| {row} | {steps[row]:,} | {r['training_minutes']:.1f} | {rates} | {r['avg_len']:.2f} "
+            f"| {row} | {r['steps']:,} | {r['training_minutes']:.1f} | {rates} | {r['avg_len']:.2f} "
             f"| {100 * r['task_success']:.1f}% |"
         )
     return "\n".join(lines)
@@ -131,14 +136,14 @@ def main(argv: list[str] | None = None) -> None:
             cameras=False,
             workers=os.cpu_count() or 1,
         )
-    results, steps = {}, {}
     for row in args.rows:
         argv_row = row_argv(args, row, dataset)
         print(f"== {row}: scripts/main.py {' '.join(argv_row)}", flush=True)
         main_job.main(argv_row)
-        steps[row] = int(next(a for a in argv_row if a.startswith("--steps=")).removeprefix("--steps="))
-        results[row] = row_result(args.output_dir / row, args.eval_seed)
-    table = format_rows(results, steps)
+    # Every finished row, also those of earlier calls with other --rows.
+    results = {row: row_result(main_job.parse_args(row_argv(args, row, dataset))) for row in ROWS}
+    results = {row: result for row, result in results.items() if result is not None}
+    table = format_rows(results)
     (args.output_dir / "ablations.md").write_text(table + "\n")
     plot_rows(results, args.output_dir / "ablations.png")
     print(table)

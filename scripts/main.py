@@ -17,6 +17,7 @@ Steps (each skipped when its output exists, so an interrupted run continues):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -45,7 +46,10 @@ from gym_calvin.protocol.results import (
     plot_table,
     task_suite_table,
 )
-from lerobot_mdt.configuration_mdt import GOAL_MODALITIES
+from lerobot_mdt.configuration_mdt import GOAL_MODALITIES, MDTConfig
+
+# MDTConfig fields the job's training command sets from its own flags.
+JOB_POLICY_FIELDS = ("preset", "device", "binary_gripper", "goal_modalities")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -117,13 +121,47 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--data-workers", type=int, default=os.cpu_count() or 1, help="processes generating play data")
     args = parser.parse_args(argv)
+    fields = {f.name for f in dataclasses.fields(MDTConfig)}
     for item in args.policy_arg:
         field, sep, value = item.partition("=")
-        if not sep or not field or not value or field.startswith("-"):
-            parser.error(f"--policy-arg takes FIELD=VALUE (e.g. goal_sampling=uniform), got {item!r}")
+        if not sep or not value or field not in fields:
+            parser.error(
+                f"--policy-arg takes FIELD=VALUE, FIELD an MDTConfig field (goal_sampling=uniform), got {item!r}"
+            )
+        if field in JOB_POLICY_FIELDS:
+            parser.error(f"--policy-arg {item!r}: the job sets {field} itself; use its own flag")
     if args.dataset is not None and not (args.dataset / "meta" / "info.json").is_file():
         parser.error(f"--dataset {args.dataset} is not a LeRobotDataset (no meta/info.json)")
     return args
+
+
+@dataclasses.dataclass(frozen=True)
+class JobPaths:
+    """Where a job's stages write. The training directory's name carries the settings that change the
+    policy and the evaluations live inside it, named by what they ran, so a job resumed with other
+    settings trains and evaluates anew instead of reporting an earlier run."""
+
+    dataset: Path
+    train_dir: Path
+    chains: Path
+    tasks: Path
+    tasks_image: Path
+
+    @classmethod
+    def of(cls, args: argparse.Namespace) -> JobPaths:
+        out = args.output_dir
+        generated = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
+        overrides = "".join(f"_{item.replace('=', '-').replace('/', '-')}" for item in sorted(args.policy_arg))
+        train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{overrides}"
+        suite = args.suite.replace(",", "+")
+        tasks = f"eval_tasks_{suite}_{args.task_episodes}x_seed_{args.eval_seed}"
+        return cls(
+            dataset=generated if args.dataset is None else args.dataset,
+            train_dir=train_dir,
+            chains=train_dir / f"eval_chains_{args.chains}_seed_{args.eval_seed}",
+            tasks=train_dir / tasks,
+            tasks_image=train_dir / f"{tasks}_image_goals",
+        )
 
 
 def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
@@ -187,10 +225,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
-    generated = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
-    dataset = generated if args.dataset is None else args.dataset
-    overrides = "".join(f"_{item.replace('=', '-')}" for item in sorted(args.policy_arg))
-    train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{overrides}"
+    paths = JobPaths.of(args)
+    dataset, train_dir = paths.dataset, paths.train_dir
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -219,9 +255,9 @@ def main(argv: list[str] | None = None) -> None:
             run(command, out / f"{train_dir.name}.log", threads=threads)
 
     with stage(timings, out, f"evaluation: {args.chains} chains"):
-        chains_info = evaluate(settings, checkpoint, LONG_HORIZON, args.chains, out / "eval_chains")
+        chains_info = evaluate(settings, checkpoint, LONG_HORIZON, args.chains, paths.chains)
     with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}"):
-        tasks_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, out / "eval_tasks")
+        tasks_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, paths.tasks)
     chains = calvin_table(chains_info, seed=args.eval_seed)
     tasks = task_suite_table(tasks_info)
     sections = [
@@ -230,9 +266,7 @@ def main(argv: list[str] | None = None) -> None:
     ]
     if args.cameras:  # goal images need a camera policy
         with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}, image goals"):
-            image_info = evaluate(
-                settings, checkpoint, args.suite, args.task_episodes, out / "eval_tasks_image", "image"
-            )
+            image_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, paths.tasks_image, "image")
         sections.append("## Single tasks, image goals\n\n" + format_task_table(task_suite_table(image_info)))
 
     curve_plot = None
@@ -263,7 +297,7 @@ def main(argv: list[str] | None = None) -> None:
     plot_table(chains, out / "calvin_table.png")
     print(report)
     plots = f"{out / 'calvin_table.png'}" + (f", {curve_plot}" if curve_plot else "")
-    print(f"\nresults: {out / 'results.md'}, plots: {plots}, videos: {out}/eval_*/videos")
+    print(f"\nresults: {out / 'results.md'}, plots: {plots}, videos: {train_dir}/eval_*/videos")
 
 
 if __name__ == "__main__":

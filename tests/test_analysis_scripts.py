@@ -148,25 +148,53 @@ def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path):
             assert str(getattr(config, name)).lower() == value
     with pytest.raises(SystemExit):
         main.parse_args(["--dataset", str(tmp_path / "missing")])
-    with pytest.raises(SystemExit):
-        main.parse_args(["--policy-arg", "goal_sampling"])
 
 
 def test_ablation_table_and_plot_from_finished_rows(tmp_path):
-    ablations = load_script("ablations")
+    ablations, main = load_script("ablations"), load_script("main")
+    dataset = tmp_path / "play"
+    (dataset / "meta").mkdir(parents=True)
+    (dataset / "meta" / "info.json").write_text("{}")
+    args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
+    jobs = {row: main.parse_args(ablations.row_argv(args, row, dataset)) for row in ("both", "language_only")}
     for row, (completed, task_successes) in {"both": (1.0, 1), "language_only": (3.0, 2)}.items():
-        row_dir = tmp_path / row
-        for name, info in (
-            ("eval_chains", _eval_info("calvin", [(0, [completed, 0.0])])),
-            ("eval_tasks", _eval_info("calvin_tasks", [(0, [1.0] * task_successes + [0.0] * (2 - task_successes))])),
+        paths = main.JobPaths.of(jobs[row])
+        for path, info in (
+            (paths.chains, _eval_info("calvin", [(0, [completed, 0.0])])),
+            (paths.tasks, _eval_info("calvin_tasks", [(0, [1.0] * task_successes + [0.0] * (2 - task_successes))])),
         ):
-            (row_dir / name).mkdir(parents=True)
-            (row_dir / name / "eval_info.json").write_text(json.dumps(info))
-        (row_dir / "timings.json").write_text(json.dumps({"training": 600.0}))
-    results = {row: ablations.row_result(tmp_path / row, 1000) for row in ("both", "language_only")}
+            path.mkdir(parents=True)
+            (path / "eval_info.json").write_text(json.dumps(info))
+        (jobs[row].output_dir / "timings.json").write_text(json.dumps({"training": 600.0}))
+    assert ablations.row_result(main.parse_args(ablations.row_argv(args, "both_uniform_goals", dataset))) is None
+    results = {row: ablations.row_result(job) for row, job in jobs.items()}
     assert results["language_only"]["avg_len"] == 1.5 and results["both"]["avg_len"] == 0.5
     assert results["language_only"]["task_success"] == 1.0 and results["both"]["task_success"] == 0.5
-    table = ablations.format_rows(results, {"both": 3000, "language_only": 6000})
-    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table.splitlines()
+    table = ablations.format_rows(results).splitlines()
+    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table
+    assert "| both | 3,000 | 10.0 | 50% / 0% / 0% / 0% / 0% | 0.50 | 50.0% |" in table
     ablations.plot_rows(results, tmp_path / "rows.png")
     assert (tmp_path / "rows.png").stat().st_size > 0
+
+
+def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
+    """The training and evaluation directories carry every setting that changes what they hold."""
+    main = load_script("main")
+    base = ["--output-dir", str(tmp_path)]
+    paths = {
+        main.JobPaths.of(main.parse_args(base + extra))
+        for extra in (
+            [],
+            ["--steps", "5000"],
+            ["--goal-modalities", "both"],
+            ["--policy-arg", "goal_sampling=uniform"],
+            ["--eval-seed", "1500"],
+            ["--chains", "50"],
+            ["--suite", "open_drawer,close_drawer"],
+        )
+    }
+    assert len({p.train_dir for p in paths}) == 4 and len({(p.chains, p.tasks) for p in paths}) == 7
+    assert all(p.chains.parent == p.train_dir == p.tasks.parent for p in paths)
+    for bad in ("goal_sampling", "no_such_field=1", "goal_modalities=both", "preset=paper_d"):
+        with pytest.raises(SystemExit):
+            main.parse_args(base + ["--policy-arg", bad])

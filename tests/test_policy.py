@@ -334,6 +334,20 @@ def test_image_goal_fraction_denoises_a_subset_and_keeps_the_alignment():
     assert decoded == [8, 2]
 
 
+def test_image_goal_fraction_keeps_the_passes_weights_and_the_per_sample_losses():
+    policy, pre, _ = tiny_policy("cpu", image_goal_fraction=0.5, use_goal_alignment=False)
+    batch = pre(raw_batch(policy.config, batch_size=8, tasks=["open the drawer"] + [""] * 7))
+    calls = iter([2.0, 5.0])  # image pass (4 of the 8 samples), then the language pass (1 sample)
+
+    def fixed_losses(goal_token, obs_tokens, actions, sigma, valid, rows=None):
+        return torch.full((actions.shape[0] if rows is None else len(rows),), next(calls)), None
+
+    policy._score_matching = fixed_losses
+    per_sample, _ = policy.forward(batch, reduction="none")
+    assert per_sample.shape == (8,) and per_sample.mean().item() == pytest.approx((2.0 + 5.0) / 2)
+    assert (per_sample > 0).sum() in (4, 5)  # the denoised rows, and the labelled one if not among them
+
+
 @pytest.mark.parametrize("fraction", [0.0, -0.5, 1.5])
 def test_image_goal_fraction_outside_zero_one_is_refused(fraction):
     with pytest.raises(ValueError, match="image_goal_fraction"):
