@@ -8,8 +8,8 @@ Each row is the main job (`scripts/main.py`) in <output-dir>/<row>/ on one datas
 <output-dir>/, so a finished row is skipped and an interrupted one continues where it stopped. Rows
 train for the same time, not the same steps: a step with both goal passes costs about twice one with
 language goals only (RESULTS.md: 3,000 and 6,000 such steps took the same minutes side by side), so
-`--steps` is the language-only rows' count and the others get half of it. LeRobot's `multi_task_dit`
-is not a row yet: offline it needs a stand-in for its CLIP text tower.
+`--steps` is the both-pass rows' count (the main job's) and the language-only row gets twice as many.
+LeRobot's `multi_task_dit` is not a row yet: offline it needs a stand-in for its CLIP text tower.
 """
 
 from __future__ import annotations
@@ -27,14 +27,14 @@ from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_t
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import main as main_job  # noqa: E402  (scripts/ is not a package: the main job's own module)
 
-# RESULTS.md, rung 6: at the same training time, both goal passes run half the steps of language only.
+# RESULTS.md, rung 6: at the same training time, language only runs twice the steps of both goal passes.
 BOTH_PASSES_STEP_COST = 2.0
 
 # Row name -> (goal modalities, MDTConfig fields, training seed).
 ROWS: dict[str, tuple[str, list[str], int]] = {
-    "language_only": ("language_only", [], 0),  # the main job's default
-    "language_only_seed_1": ("language_only", [], 1),
-    "both": ("both", [], 0),  # MDT's objective: language and goal-state passes, aligned
+    "both": ("both", [], 0),  # the main job's default, MDT's objective: both goal passes, aligned
+    "both_seed_1": ("both", [], 1),
+    "language_only": ("language_only", [], 0),
     "both_no_alignment": ("both", ["use_goal_alignment=false"], 0),
     "both_uniform_goals": ("both", ["goal_sampling=uniform"], 0),
 }
@@ -45,7 +45,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/ablations"))
     parser.add_argument("--rows", nargs="+", choices=tuple(ROWS), default=list(ROWS))
     parser.add_argument("--frames", type=int, default=150_000, help="play-data frames (seed 0), shared by all rows")
-    parser.add_argument("--steps", type=int, default=10_000, help="steps of the language-only rows")
+    parser.add_argument("--steps", type=int, default=10_000, help="steps of the both-pass rows")
     parser.add_argument("--chains", type=int, default=100)
     parser.add_argument("--task-episodes", type=int, default=5)
     parser.add_argument("--eval-seed", type=int, default=DEFAULT_SEED, help="1500: validation chains 500-599")
@@ -56,7 +56,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     """The main job's arguments for one row."""
     goals, fields, seed = ROWS[row]
-    steps = args.steps if goals == "language_only" else max(1, round(args.steps / BOTH_PASSES_STEP_COST))
+    steps = args.steps if goals == "both" else round(args.steps * BOTH_PASSES_STEP_COST)
     return [
         f"--output-dir={args.output_dir / row}",
         f"--dataset={dataset}",

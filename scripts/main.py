@@ -69,9 +69,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--goal-modalities",
         choices=GOAL_MODALITIES,
-        default="language_only",
-        help="goals the policy trains on: language_only (the labelled windows: at the same training time the "
-        "better policy on this budget, RESULTS.md), both (MDT's language and goal-state passes)",
+        default="both",
+        help="goals the policy trains on: both (MDT's language and goal-state passes), language_only (the "
+        "labelled windows; a step costs about half, RESULTS.md compares them at the same training time)",
     )
     parser.add_argument(
         "--policy-arg",
