@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
-from gym_calvin.play.generate import generate
 from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -127,15 +125,8 @@ def main(argv: list[str] | None = None) -> None:
     args.output_dir.mkdir(parents=True, exist_ok=True)
     dataset = args.output_dir / f"play_D_{args.frames}_{args.action_mode}"
     if not dataset.exists():
-        generate(
-            dataset,
-            f"local/{dataset.name}",
-            num_frames=args.frames,
-            action_mode=args.action_mode,
-            seed=0,
-            cameras=False,
-            workers=os.cpu_count() or 1,
-        )
+        data_args = main_job.parse_args([f"--frames={args.frames}", f"--action-mode={args.action_mode}", "--seed=0"])
+        main_job.generate_play_data(data_args, dataset)
     for row in args.rows:
         argv_row = row_argv(args, row, dataset)
         print(f"== {row}: scripts/main.py {' '.join(argv_row)}", flush=True)

@@ -164,6 +164,20 @@ class JobPaths:
         )
 
 
+def generate_play_data(args: argparse.Namespace, dataset: Path) -> None:
+    """The job's play data: --frames frames of scene --scene with the data seed, at `dataset`."""
+    generate(
+        dataset,
+        f"local/{dataset.name}",
+        scene=args.scene,
+        num_frames=args.frames,
+        cameras=args.cameras,
+        action_mode=args.action_mode,
+        seed=args.seed,
+        workers=args.data_workers,
+    )
+
+
 def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
     """The training command and its torch threads. On 2 cores LeRobot's reader needs a loader
     process of its own, and a second torch thread beside it only competes; with the data in
@@ -236,16 +250,7 @@ def main(argv: list[str] | None = None) -> None:
 
     with stage(timings, out, "play data"):
         if not dataset.exists():
-            generate(
-                dataset,
-                f"local/{dataset.name}",
-                scene=args.scene,
-                num_frames=args.frames,
-                cameras=args.cameras,
-                action_mode=args.action_mode,
-                seed=args.seed,
-                workers=args.data_workers,
-            )
+            generate_play_data(args, dataset)
 
     # Checkpoints at 1/(n+1), 2/(n+1), ... of the run for the learning curve, and the last one.
     save_freq = max(1, args.steps // (args.curve_checkpoints + 1))

@@ -198,3 +198,14 @@ def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
     for bad in ("goal_sampling", "no_such_field=1", "goal_modalities=both", "preset=paper_d"):
         with pytest.raises(SystemExit):
             main.parse_args(base + ["--policy-arg", bad])
+
+
+def test_the_ablations_play_data_is_the_main_jobs_state_only_data(tmp_path, monkeypatch):
+    main = load_script("main")
+    calls = []
+    monkeypatch.setattr(main, "generate", lambda root, repo_id, **kwargs: calls.append((root, repo_id, kwargs)))
+    main.generate_play_data(main.parse_args(["--frames=1000", "--action-mode=absolute_rotvec", "--seed=0"]), tmp_path)
+    ((root, repo_id, kwargs),) = calls
+    assert (root, repo_id) == (tmp_path, f"local/{tmp_path.name}")
+    assert (kwargs["scene"], kwargs["num_frames"], kwargs["cameras"], kwargs["seed"]) == ("D", 1000, False, 0)
+    assert kwargs["action_mode"] == "absolute_rotvec"
