@@ -36,6 +36,7 @@ from gym_calvin.evaluation import (
     plot_curve,
     run,
 )
+from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.play.generate import generate
 from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.results import (
@@ -74,6 +75,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "labelled windows; a step costs about half, RESULTS.md compares them at the same training time)",
     )
     parser.add_argument(
+        "--language-windows",
+        choices=LANGUAGE_WINDOWS,
+        default="calvin",
+        help="what a completed task's language window covers in the generated play data: CALVIN's last 64 "
+        "frames, or the agent's whole attempt (RESULTS.md compares them)",
+    )
+    parser.add_argument(
         "--policy-arg",
         action="append",
         default=[],
@@ -83,7 +91,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--dataset",
         type=Path,
-        help="train on this existing LeRobotDataset instead of generating play data (--frames is then unused)",
+        help="train on this existing LeRobotDataset instead of generating play data (--frames and "
+        "--language-windows are then unused)",
     )
     parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
@@ -150,9 +159,11 @@ class JobPaths:
     @classmethod
     def of(cls, args: argparse.Namespace) -> JobPaths:
         out = args.output_dir
-        generated = out / f"play_{args.scene}_{args.frames}{'_cameras' if args.cameras else ''}_{args.action_mode}"
+        cameras = "_cameras" if args.cameras else ""
+        generated = out / f"play_{args.scene}_{args.frames}{cameras}_{args.action_mode}_{args.language_windows}_windows"
         overrides = "".join(f"_{item.replace('=', '-').replace('/', '-')}" for item in sorted(args.policy_arg))
-        train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{overrides}"
+        data = f"_{args.language_windows}_windows" if args.dataset is None else f"_on_{args.dataset.name}"
+        train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{data}{overrides}"
         suite = args.suite.replace(",", "+")
         tasks = f"eval_tasks_{suite}_{args.task_episodes}x_seed_{args.eval_seed}"
         return cls(
@@ -173,6 +184,7 @@ def generate_play_data(args: argparse.Namespace, dataset: Path) -> None:
         num_frames=args.frames,
         cameras=args.cameras,
         action_mode=args.action_mode,
+        language_windows=args.language_windows,
         seed=args.seed,
         workers=args.data_workers,
     )
@@ -286,12 +298,12 @@ def main(argv: list[str] | None = None) -> None:
         plot_curve(curve, curve_plot)
         sections.append("## Learning curve\n\n" + format_curve(curve))
 
+    origin = "given" if args.dataset else f"{args.frames} frames, seed {args.seed}, {args.language_windows} windows"
     report = "\n\n".join(
         [
             f"# MDT ({args.preset}) on CALVIN {args.scene}->{args.scene}",
             (
-                f"dataset: {dataset} ({'given' if args.dataset else f'{args.frames} frames, seed {args.seed}'}, "
-                f"{args.action_mode} actions), "
+                f"dataset: {dataset} ({origin}, {args.action_mode} actions), "
                 f"{args.steps} steps x batch {args.batch_size}; chains from evaluation seed {args.eval_seed}"
             ),
             *sections,

@@ -187,13 +187,15 @@ def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
             [],
             ["--steps", "5000"],
             ["--goal-modalities", "language_only"],
+            ["--language-windows", "attempt"],
             ["--policy-arg", "goal_sampling=uniform"],
             ["--eval-seed", "1500"],
             ["--chains", "50"],
             ["--suite", "open_drawer,close_drawer"],
         )
     }
-    assert len({p.train_dir for p in paths}) == 4 and len({(p.chains, p.tasks) for p in paths}) == 7
+    assert len({p.train_dir for p in paths}) == 5 and len({(p.chains, p.tasks) for p in paths}) == 8
+    assert len({p.dataset for p in paths}) == 2
     assert all(p.chains.parent == p.train_dir == p.tasks.parent for p in paths)
     for bad in ("goal_sampling", "no_such_field=1", "goal_modalities=both", "preset=paper_d"):
         with pytest.raises(SystemExit):
