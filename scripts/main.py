@@ -70,14 +70,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--goal-modalities",
         choices=GOAL_MODALITIES,
-        default="both",
+        default="language_only",
         help="goals the policy trains on: both (MDT's language and goal-state passes), language_only (the "
         "labelled windows; a step costs about half, RESULTS.md compares them at the same training time)",
     )
     parser.add_argument(
         "--language-windows",
         choices=LANGUAGE_WINDOWS,
-        default="calvin",
+        default="attempt",
         help="what a completed task's language window covers in the generated play data: CALVIN's last 64 "
         "frames, or the agent's whole attempt (RESULTS.md compares them)",
     )
@@ -94,7 +94,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="train on this existing LeRobotDataset instead of generating play data (--frames and "
         "--language-windows are then unused)",
     )
-    parser.add_argument("--steps", type=int, default=10_000, help="lerobot-train steps")
+    parser.add_argument("--steps", type=int, default=15_000, help="lerobot-train steps")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--chains", type=int, default=100, help="first N of CALVIN's 1000 chains")
