@@ -2,13 +2,13 @@
 training time and evaluated alike (first 100 chains, 5 episodes of each task), one table and plot.
 
     .venv/bin/python scripts/ablations.py --output-dir outputs/ablations            # all rows
-    .venv/bin/python scripts/ablations.py --rows both language_only --eval-seed 1500  # some, on validation chains
+    .venv/bin/python scripts/ablations.py --rows language_only both --eval-seed 1500  # some, on validation chains
 
 Each row is the main job (`scripts/main.py`) in <output-dir>/<row>/ on one dataset generated once in
 <output-dir>/, so a finished row is skipped and an interrupted one continues where it stopped. Rows
 train for the same time, not the same steps: a step with both goal passes costs about twice one with
 language goals only (RESULTS.md: 3,000 and 6,000 such steps took the same minutes side by side), so
-`--steps` is the both-pass rows' count (the main job's) and the language-only row gets twice as many.
+`--steps` is the language-only rows' count (the main job's) and the both-pass rows get half as many.
 LeRobot's `multi_task_dit` is not a row yet: offline it needs a stand-in for its CLIP text tower.
 """
 
@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
+from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -30,9 +31,9 @@ BOTH_PASSES_STEP_COST = 2.0
 
 # Row name -> (goal modalities, MDTConfig fields, training seed).
 ROWS: dict[str, tuple[str, list[str], int]] = {
-    "both": ("both", [], 0),  # the main job's default, MDT's objective: both goal passes, aligned
-    "both_seed_1": ("both", [], 1),
-    "language_only": ("language_only", [], 0),
+    "language_only": ("language_only", [], 0),  # the main job's default: the labelled windows
+    "language_only_seed_1": ("language_only", [], 1),
+    "both": ("both", [], 0),  # MDT's objective: the language and goal-state passes, aligned
     "both_no_alignment": ("both", ["use_goal_alignment=false"], 0),
     "both_uniform_goals": ("both", ["goal_sampling=uniform"], 0),
 }
@@ -43,18 +44,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/ablations"))
     parser.add_argument("--rows", nargs="+", choices=tuple(ROWS), default=list(ROWS))
     parser.add_argument("--frames", type=int, default=150_000, help="play-data frames (seed 0), shared by all rows")
-    parser.add_argument("--steps", type=int, default=10_000, help="steps of the both-pass rows")
+    parser.add_argument("--steps", type=int, default=15_000, help="steps of the language-only rows")
     parser.add_argument("--chains", type=int, default=100)
     parser.add_argument("--task-episodes", type=int, default=5)
     parser.add_argument("--eval-seed", type=int, default=DEFAULT_SEED, help="1500: validation chains 500-599")
     parser.add_argument("--action-mode", choices=tuple(ACTION_NAMES_OF_MODE), default="relative")
+    parser.add_argument("--language-windows", choices=LANGUAGE_WINDOWS, default="attempt")
     return parser.parse_args(argv)
 
 
 def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     """The main job's arguments for one row."""
     goals, fields, seed = ROWS[row]
-    steps = args.steps if goals == "both" else round(args.steps * BOTH_PASSES_STEP_COST)
+    steps = args.steps if goals == "language_only" else round(args.steps / BOTH_PASSES_STEP_COST)
     return [
         f"--output-dir={args.output_dir / row}",
         f"--dataset={dataset}",
@@ -123,9 +125,16 @@ def plot_rows(results: dict[str, dict], path: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.output_dir.mkdir(parents=True, exist_ok=True)
-    dataset = args.output_dir / f"play_D_{args.frames}_{args.action_mode}"
+    dataset = args.output_dir / f"play_D_{args.frames}_{args.action_mode}_{args.language_windows}_windows"
     if not dataset.exists():
-        data_args = main_job.parse_args([f"--frames={args.frames}", f"--action-mode={args.action_mode}", "--seed=0"])
+        data_args = main_job.parse_args(
+            [
+                f"--frames={args.frames}",
+                f"--action-mode={args.action_mode}",
+                f"--language-windows={args.language_windows}",
+                "--seed=0",
+            ]
+        )
         main_job.generate_play_data(data_args, dataset)
     for row in args.rows:
         argv_row = row_argv(args, row, dataset)

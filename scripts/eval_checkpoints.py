@@ -1,6 +1,6 @@
 """A learning curve: evaluate the saved checkpoints of a `lerobot-train` run on CALVIN.
 
-    .venv/bin/python scripts/eval_checkpoints.py outputs/main/train_cpu_10000_relative_both \\
+    .venv/bin/python scripts/eval_checkpoints.py outputs/main/train_cpu_15000_relative_language_only_attempt_windows \\
         --chains 50 --task-episodes 1
 
 Each checkpoint (`checkpoints/<step>/pretrained_model`) runs the first N chains and, with

@@ -138,7 +138,7 @@ def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path):
     for row, (goals, fields, seed) in ablations.ROWS.items():
         job = main.parse_args(ablations.row_argv(args, row, dataset))
         assert (job.dataset, job.goal_modalities, job.seed, job.curve_checkpoints) == (dataset, goals, seed, 0)
-        assert job.steps == (12000 if goals == "language_only" else 6000)
+        assert job.steps == (6000 if goals == "language_only" else 3000)
         command, _ = main.train_command(job, dataset, tmp_path / "train", save_freq=job.steps)
         flags = [a.removeprefix("--policy.") for a in command if a.startswith("--policy.") and a != "--policy.type=mdt"]
         config = draccus.parse(MDTConfig, args=[f"--{flag}" for flag in flags])
@@ -171,8 +171,8 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path):
     assert results["language_only"]["avg_len"] == 1.5 and results["both"]["avg_len"] == 0.5
     assert results["language_only"]["task_success"] == 1.0 and results["both"]["task_success"] == 0.5
     table = ablations.format_rows(results).splitlines()
-    assert "| language_only | 12,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table
-    assert "| both | 6,000 | 10.0 | 50% / 0% / 0% / 0% / 0% | 0.50 | 50.0% |" in table
+    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table
+    assert "| both | 3,000 | 10.0 | 50% / 0% / 0% / 0% / 0% | 0.50 | 50.0% |" in table
     ablations.plot_rows(results, tmp_path / "rows.png")
     assert (tmp_path / "rows.png").stat().st_size > 0
 
