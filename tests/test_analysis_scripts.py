@@ -110,7 +110,7 @@ def test_a_checkpoint_is_evaluated_in_the_action_mode_it_was_trained_for(tmp_pat
 def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
     """Every --policy.* flag of the main job's training command parses into MDTConfig, with the job's goals."""
     main = load_script("main")
-    for argv, goals in (([], "both"), (["--goal-modalities", "language_only"], "language_only")):
+    for argv, goals in (([], "both"), (["--goal-modalities", "both"], "language_only")):
         args = main.parse_args(argv)
         command, _ = main.train_command(args, tmp_path / "data", tmp_path / "train", save_freq=100)
         flags = [arg.removeprefix("--policy.") for arg in command if arg.startswith("--policy.")]
@@ -186,8 +186,8 @@ def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
         for extra in (
             [],
             ["--steps", "5000"],
-            ["--goal-modalities", "language_only"],
-            ["--language-windows", "attempt"],
+            ["--goal-modalities", "both"],
+            ["--language-windows", "calvin"],
             ["--policy-arg", "goal_sampling=uniform"],
             ["--eval-seed", "1500"],
             ["--chains", "50"],
@@ -210,4 +210,4 @@ def test_the_ablations_play_data_is_the_main_jobs_state_only_data(tmp_path, monk
     ((root, repo_id, kwargs),) = calls
     assert (root, repo_id) == (tmp_path, f"local/{tmp_path.name}")
     assert (kwargs["scene"], kwargs["num_frames"], kwargs["cameras"], kwargs["seed"]) == ("D", 1000, False, 0)
-    assert kwargs["action_mode"] == "absolute_rotvec"
+    assert (kwargs["action_mode"], kwargs["language_windows"]) == ("absolute_rotvec", "attempt")
