@@ -110,7 +110,7 @@ def test_a_checkpoint_is_evaluated_in_the_action_mode_it_was_trained_for(tmp_pat
 def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
     """Every --policy.* flag of the main job's training command parses into MDTConfig, with the job's goals."""
     main = load_script("main")
-    for argv, goals in (([], "both"), (["--goal-modalities", "both"], "language_only")):
+    for argv, goals in (([], "language_only"), (["--goal-modalities", "both"], "both")):
         args = main.parse_args(argv)
         command, _ = main.train_command(args, tmp_path / "data", tmp_path / "train", save_freq=100)
         flags = [arg.removeprefix("--policy.") for arg in command if arg.startswith("--policy.")]
