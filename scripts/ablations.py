@@ -26,7 +26,8 @@ from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_t
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import main as main_job  # noqa: E402  (scripts/ is not a package: the main job's own module)
 
-# RESULTS.md, rung 6: at the same training time, language only runs twice the steps of both goal passes.
+# RESULTS.md, rungs 6 and 7: at the same training time, language only runs twice the steps of both goal
+# passes, with CALVIN's windows and with the whole attempt as the window.
 BOTH_PASSES_STEP_COST = 2.0
 
 # Row name -> (goal modalities, MDTConfig fields, training seed).
