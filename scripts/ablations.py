@@ -126,16 +126,17 @@ def plot_rows(results: dict[str, dict], path: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.output_dir.mkdir(parents=True, exist_ok=True)
-    dataset = args.output_dir / f"play_D_{args.frames}_{args.action_mode}_{args.language_windows}_windows"
+    data_args = main_job.parse_args(
+        [
+            f"--output-dir={args.output_dir}",
+            f"--frames={args.frames}",
+            f"--action-mode={args.action_mode}",
+            f"--language-windows={args.language_windows}",
+            "--seed=0",
+        ]
+    )
+    dataset = main_job.JobPaths.of(data_args).dataset  # named as the main job names its generated data
     if not dataset.exists():
-        data_args = main_job.parse_args(
-            [
-                f"--frames={args.frames}",
-                f"--action-mode={args.action_mode}",
-                f"--language-windows={args.language_windows}",
-                "--seed=0",
-            ]
-        )
         main_job.generate_play_data(data_args, dataset)
     for row in args.rows:
         argv_row = row_argv(args, row, dataset)
