@@ -4,7 +4,9 @@
 of lerobot-eval runs chain `(--seed + i) % 1000`). `--env.task=all_tasks`, one task name or a
 comma-separated list of them evaluates each task from random valid start states as suite
 "calvin_tasks", with task_id the task's index in `TASK_NAMES`. `--env.goal_type=image` replaces the
-instruction by a goal image, `observation.images.goal`.
+instruction by a goal image, `observation.images.goal`. `--env.joined_state=true` appends the scene's
+state to `observation.state` (39 values, no `observation.environment_state`) for policies that read
+only that key, trained on data with the same layout (`gym_calvin.data.labelled`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import functools
 from dataclasses import dataclass, field
 
 import gymnasium as gym
+import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
@@ -53,9 +56,29 @@ def parse_tasks(task: str) -> tuple[str, ...]:
     return names
 
 
-def _make_env(gym_id: str, kwargs: dict) -> gym.Env:
+class JoinedState(gym.ObservationWrapper):
+    """`agent_pos` followed by `environment_state` as one `agent_pos`, the layout of play data
+    written with `joined_state`."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        parts = dict(env.observation_space.spaces)
+        robot, scene = parts.pop("agent_pos"), parts.pop("environment_state")
+        low, high = np.concatenate([robot.low, scene.low]), np.concatenate([robot.high, scene.high])
+        parts["agent_pos"] = gym.spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(parts)
+
+    def observation(self, observation: dict) -> dict:
+        observation = dict(observation)
+        scene = observation.pop("environment_state")
+        observation["agent_pos"] = np.concatenate([observation["agent_pos"], scene])
+        return observation
+
+
+def _make_env(gym_id: str, kwargs: dict, joined_state: bool = False) -> gym.Env:
     """`gym.make`, from this module so that async workers import gym_calvin (and its gym ids)."""
-    return gym.make(gym_id, **kwargs)
+    env = gym.make(gym_id, **kwargs)
+    return JoinedState(env) if joined_state else env
 
 
 @EnvConfig.register_subclass("calvin")
@@ -76,6 +99,7 @@ class CalvinEnvConfig(EnvConfig):
     render_mode: str = "rgb_array"
     # Pixels of the videos' frames (the static camera seen from its pose); smaller is cheaper.
     render_size: int = STATIC_CAMERA["size"]
+    joined_state: bool = False  # environment_state appended to agent_pos (observation.state)
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -105,8 +129,12 @@ class CalvinEnvConfig(EnvConfig):
             raise ValueError(f"calvin env render_size must be a positive int (pixels), got {self.render_size!r}")
         if self.episode_length is None:
             self.episode_length = max_episode_steps(self.task)
-        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM,))
-        self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(SCENE_OBS_DIM,))
+        if self.joined_state:
+            state = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM + SCENE_OBS_DIM,))
+            self.features["agent_pos"] = state
+        else:
+            self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM,))
+            self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(SCENE_OBS_DIM,))
         if self.obs_type != "state":
             size = STATIC_CAMERA["size"]
             self.features["pixels/static"] = PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3))
@@ -155,7 +183,7 @@ class CalvinEnvConfig(EnvConfig):
     def _vector_env(self, task: str, n_envs: int, spaces: tuple | None):
         """Sync, or lazily started async (`spaces` given) vector env of `n_envs` copies of `task`."""
         kwargs = {"disable_env_checker": self.disable_env_checker, **self.gym_kwargs}
-        make_env = functools.partial(_make_env, f"gym_calvin/{task}", kwargs)
+        make_env = functools.partial(_make_env, f"gym_calvin/{task}", kwargs, self.joined_state)
         if spaces is not None:
             return _LazyAsyncVectorEnv([make_env] * n_envs, *spaces)
         return gym.vector.SyncVectorEnv(
@@ -167,6 +195,7 @@ class CalvinEnvConfig(EnvConfig):
         """(observation_space, action_space, metadata) of a sub-env; the same for every task."""
         kwargs = {key: value for key, value in self.gym_kwargs.items() if key != "max_episode_steps"}
         env = make_calvin_env(task=task, **kwargs)
+        env = JoinedState(env) if self.joined_state else env
         try:
             return env.observation_space, env.action_space, env.metadata
         finally:

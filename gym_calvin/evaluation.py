@@ -55,20 +55,20 @@ def run(command: list[str], log: Path, threads: int | None = None) -> None:
         raise SystemExit(f"command failed ({process.returncode}); see {log}:\n{log.read_text()[-3000:]}")
 
 
-def trained_action_mode(checkpoint: Path) -> str:
-    """The env action mode a checkpoint was trained for: `env.action_mode` in the train_config.json
-    that lerobot-train saves beside the weights (CALVIN's relative actions where it has none)."""
+def trained_env(checkpoint: Path) -> dict:
+    """The env settings a checkpoint's evaluation must share with its training, from the
+    train_config.json that lerobot-train saves beside the weights: `action_mode` (CALVIN's relative
+    actions where it has none) and `joined_state`."""
     config = Path(checkpoint) / "train_config.json"
-    if not config.is_file():
-        return "relative"
-    env = json.loads(config.read_text()).get("env") or {}
-    return env.get("action_mode", "relative")
+    env = (json.loads(config.read_text()).get("env") or {}) if config.is_file() else {}
+    return {"action_mode": env.get("action_mode", "relative"), "joined_state": bool(env.get("joined_state", False))}
 
 
 def eval_command(
     settings: EvalSettings, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language"
 ) -> list[str]:
-    """The lerobot-eval command of `evaluate`, in the action mode the checkpoint was trained for."""
+    """The lerobot-eval command of `evaluate`, in the env settings the checkpoint was trained with."""
+    trained = trained_env(checkpoint)
     return [
         str(BIN / "lerobot-eval"),
         f"--policy.path={checkpoint}",
@@ -78,7 +78,8 @@ def eval_command(
         f"--env.scene={settings.scene}",
         f"--env.obs_type={'pixels_agent_pos' if settings.cameras else 'state'}",
         f"--env.goal_type={goal_type}",
-        f"--env.action_mode={trained_action_mode(checkpoint)}",
+        f"--env.action_mode={trained['action_mode']}",
+        f"--env.joined_state={str(trained['joined_state']).lower()}",
         f"--env.render_size={settings.video_size}",
         f"--eval.n_episodes={n_episodes}",
         f"--eval.batch_size={min(settings.batch_size, n_episodes)}",

@@ -8,8 +8,15 @@ Each row is the main job (`scripts/main.py`) in <output-dir>/<row>/ on one datas
 <output-dir>/, so a finished row is skipped and an interrupted one continues where it stopped. Rows
 train for the same time, not the same steps: a step with both goal passes costs about twice one with
 language goals only (RESULTS.md: 3,000 and 6,000 such steps took the same minutes side by side), so
-`--steps` is the language-only rows' count (the main job's) and the both-pass rows get half as many.
-LeRobot's `multi_task_dit` is not a row yet: offline it needs a stand-in for its CLIP text tower.
+`--steps` is the language-only rows' count (the main job's) and the other rows get as many as fit
+in the same time.
+
+The row `multi_task_dit` is LeRobot's own language-conditioned diffusion transformer, trained with
+`lerobot-train` on the same dataset's labelled frames (`gym_calvin.data.labelled`, with the scene's
+state in `observation.state`, the only state it reads). Its config takes CLIP text towers only,
+loaded from the hub; offline it gets a randomly initialised frozen CLIP text tower with
+all-MiniLM-L6-v2's tokenizer (`random_clip_text_tower`). It and the language-only MDT are also
+evaluated with our training paraphrases (`--env.goal_type=train_language`) beside CALVIN's sentences.
 """
 
 from __future__ import annotations
@@ -20,8 +27,12 @@ import sys
 from pathlib import Path
 
 from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
+from gym_calvin.data.labelled import export_labelled
+from gym_calvin.evaluation import evaluate, run
 from gym_calvin.play.agent import LANGUAGE_WINDOWS
+from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
+from lerobot_mdt.encoders import resolve_sentence_encoder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import main as main_job  # noqa: E402  (scripts/ is not a package: the main job's own module)
@@ -38,12 +49,26 @@ ROWS: dict[str, tuple[str, list[str], int]] = {
     "both_no_alignment": ("both", ["use_goal_alignment=false"], 0),
     "both_uniform_goals": ("both", ["goal_sampling=uniform"], 0),
 }
+PEER_ROW = "multi_task_dit"
+ALL_ROWS = (*ROWS, PEER_ROW)
+# Rows evaluated with our training paraphrases as well as CALVIN's sentences.
+TRAIN_LANGUAGE_ROWS = ("language_only", PEER_ROW)
+# RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT steps.
+PEER_STEP_COST = 1.0
+# The stand-in text tower: CLIP's text architecture at the width of MDT's cpu preset, two layers.
+CLIP_STAND_IN = {
+    "hidden_size": 128,
+    "intermediate_size": 512,
+    "num_hidden_layers": 2,
+    "num_attention_heads": 4,
+    "max_position_embeddings": 77,  # CLIP's context length
+}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/ablations"))
-    parser.add_argument("--rows", nargs="+", choices=tuple(ROWS), default=list(ROWS))
+    parser.add_argument("--rows", nargs="+", choices=ALL_ROWS, default=list(ALL_ROWS))
     parser.add_argument("--frames", type=int, default=150_000, help="play-data frames (seed 0), shared by all rows")
     parser.add_argument("--steps", type=int, default=15_000, help="steps of the language-only rows")
     parser.add_argument("--chains", type=int, default=100)
@@ -73,34 +98,169 @@ def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     ]
 
 
-def row_result(job: argparse.Namespace) -> dict | None:
-    """A row's numbers from its main job's evaluations and timings; None while it is unfinished."""
+def peer_job(args: argparse.Namespace, labelled: Path) -> argparse.Namespace:
+    """The multi_task_dit row as a main job's settings (paths, steps, evaluation); its training
+    directory carries the policy's name where an MDT job's carries the preset's."""
+    job = main_job.parse_args(
+        [
+            f"--output-dir={args.output_dir / PEER_ROW}",
+            f"--dataset={labelled}",
+            f"--steps={round(args.steps / PEER_STEP_COST)}",
+            "--seed=0",
+            f"--chains={args.chains}",
+            f"--task-episodes={args.task_episodes}",
+            f"--eval-seed={args.eval_seed}",
+            f"--action-mode={args.action_mode}",
+            "--curve-checkpoints=0",
+        ]
+    )
+    job.preset = PEER_ROW
+    return job
+
+
+def peer_policy_args(device: str, text_tower: Path) -> list[str]:
+    """multi_task_dit's --policy.* arguments, sized and scheduled like MDT's cpu preset."""
+    return [
+        f"--policy.type={PEER_ROW}",
+        f"--policy.device={device}",
+        "--policy.push_to_hub=false",
+        f"--policy.text_encoder_name={text_tower}",
+        "--policy.tokenizer_max_length=32",  # our instructions are at most 20 tokens
+        # MDT's chunk: one observation, 10 actions, all executed (docs/mdt.md).
+        "--policy.n_obs_steps=1",
+        "--policy.horizon=10",
+        "--policy.n_action_steps=10",
+        # The width, depth (2 encoder + 3 decoder layers), heads, dropout and rate of MDT's cpu preset.
+        "--policy.hidden_dim=128",
+        "--policy.num_layers=5",
+        "--policy.num_heads=4",
+        "--policy.dropout=0.0",
+        "--policy.optimizer_lr=1e-3",
+        # MDT samples a chunk in 10 DDIM steps; multi_task_dit's default is 100 DDPM steps.
+        "--policy.noise_scheduler_type=DDIM",
+        "--policy.num_inference_steps=10",
+    ]
+
+
+def random_clip_text_tower(path: Path, seed: int = 0) -> None:
+    """A randomly initialised CLIP text model (`CLIP_STAND_IN`) with all-MiniLM-L6-v2's WordPiece
+    tokenizer, saved at `path` (a name with "clip" in it, which multi_task_dit requires), all or
+    nothing. The tower pools at the tokenizer's [SEP], the end of every instruction."""
+    import torch
+    from transformers import AutoTokenizer, CLIPTextConfig, CLIPTextModel
+
+    if "clip" not in path.name.lower():
+        raise ValueError(f"multi_task_dit takes CLIP towers only: {path.name!r} must contain 'clip'")
+    tokenizer = AutoTokenizer.from_pretrained(resolve_sentence_encoder(None))
+    config = CLIPTextConfig(
+        vocab_size=tokenizer.vocab_size,
+        bos_token_id=tokenizer.cls_token_id,
+        eos_token_id=tokenizer.sep_token_id,
+        pad_token_id=tokenizer.pad_token_id,
+        **CLIP_STAND_IN,
+    )
+    torch.manual_seed(seed)
+    staging = path.with_name(f".{path.name}.partial")
+    CLIPTextModel(config).save_pretrained(staging)
+    tokenizer.save_pretrained(staging)
+    staging.rename(path)
+
+
+def labelled_dataset(args: argparse.Namespace, dataset: Path) -> Path:
+    """Where the row multi_task_dit's training data, the labelled frames of `dataset`, goes."""
+    return args.output_dir / f"labelled_{dataset.name}_joined_state"
+
+
+def run_peer_row(args: argparse.Namespace, dataset: Path) -> None:
+    """Export the labelled frames, build the text tower, train multi_task_dit and evaluate it, each
+    step skipped when its output exists."""
+    labelled = labelled_dataset(args, dataset)
+    if not labelled.exists():
+        export_labelled(dataset, labelled, f"local/{labelled.name}", joined_state=True)
+    text_tower = args.output_dir / "random_clip_text"
+    if not text_tower.exists():
+        random_clip_text_tower(text_tower)
+    job = peer_job(args, labelled)
     paths = main_job.JobPaths.of(job)
-    chains_path, tasks_path = paths.chains / "eval_info.json", paths.tasks / "eval_info.json"
-    if not (chains_path.exists() and tasks_path.exists()):
-        return None
-    chains = calvin_table(json.loads(chains_path.read_text()), seed=job.eval_seed)
-    tasks = task_suite_table(json.loads(tasks_path.read_text()))
-    timings = json.loads((job.output_dir / "timings.json").read_text())
-    return {
-        "steps": job.steps,
-        "success_rates": chains["success_rates"],
-        "avg_len": chains["avg_len"],
-        "task_success": tasks["mean_rate"],
-        "training_minutes": timings["training"] / 60,
-    }
+    job.output_dir.mkdir(parents=True, exist_ok=True)
+    with main_job.stage(load_timings(job), job.output_dir, "training"):
+        if not (paths.train_dir / "checkpoints" / "last" / "pretrained_model").exists():
+            policy = peer_policy_args(job.device, text_tower.absolute())
+            command, threads = main_job.train_command(
+                job, labelled, paths.train_dir, job.steps, policy_args=policy, env_args=["--env.joined_state=true"]
+            )
+            run(command, job.output_dir / f"{paths.train_dir.name}.log", threads=threads)
+    evaluate_row(job, goal_types=("language", "train_language"))
+
+
+def load_timings(job: argparse.Namespace) -> dict:
+    path = job.output_dir / "timings.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def evaluate_row(job: argparse.Namespace, goal_types: tuple[str, ...]) -> None:
+    """A row's chains and single tasks with each goal type, as the main job evaluates them."""
+    paths = main_job.JobPaths.of(job)
+    checkpoint = paths.train_dir / "checkpoints" / "last" / "pretrained_model"
+    settings = main_job.eval_settings(job)
+    timings = load_timings(job)
+    for goal_type in goal_types:
+        chains, tasks = eval_dirs(paths, goal_type)
+        suffix = "" if goal_type == "language" else f", {goal_type}"
+        with main_job.stage(timings, job.output_dir, f"evaluation: {job.chains} chains{suffix}"):
+            evaluate(settings, checkpoint, LONG_HORIZON, job.chains, chains, goal_type)
+        with main_job.stage(timings, job.output_dir, f"evaluation: single tasks x {job.task_episodes}{suffix}"):
+            evaluate(settings, checkpoint, job.suite, job.task_episodes, tasks, goal_type)
+
+
+def eval_dirs(paths, goal_type: str) -> tuple[Path, Path]:
+    """(chains, single tasks) evaluation directories of a job with `goal_type`: the main job's own
+    for CALVIN's sentences, with the goal type appended otherwise."""
+    if goal_type == "language":
+        return paths.chains, paths.tasks
+    return paths.chains.with_name(f"{paths.chains.name}_{goal_type}"), paths.tasks.with_name(
+        f"{paths.tasks.name}_{goal_type}"
+    )
+
+
+def row_result(job: argparse.Namespace) -> dict | None:
+    """A row's numbers from its evaluations and timings; None while it is unfinished. With our
+    training paraphrases where those evaluations exist (`train_language`)."""
+    paths = main_job.JobPaths.of(job)
+    result = None
+    for goal_type in ("language", "train_language"):
+        chains_path, tasks_path = (path / "eval_info.json" for path in eval_dirs(paths, goal_type))
+        if not (chains_path.exists() and tasks_path.exists()):
+            break
+        chains = calvin_table(json.loads(chains_path.read_text()), seed=job.eval_seed)
+        tasks = task_suite_table(json.loads(tasks_path.read_text()))
+        numbers = {
+            "success_rates": chains["success_rates"],
+            "avg_len": chains["avg_len"],
+            "task_success": tasks["mean_rate"],
+        }
+        if result is None:
+            timings = json.loads((job.output_dir / "timings.json").read_text())
+            result = {"steps": job.steps, "training_minutes": timings["training"] / 60, **numbers}
+        else:
+            result[goal_type] = numbers
+    return result
 
 
 def format_rows(results: dict[str, dict]) -> str:
+    """The table: CALVIN's sentences, then our training paraphrases where a row was evaluated with them."""
     lines = [
-        "| row | steps | training minutes | SR 1 / 2 / 3 / 4 / 5 | average length | single tasks |",
-        "|---|---|---|---|---|---|",
+        "| row | steps | training minutes | SR 1 / 2 / 3 / 4 / 5 | average length | single tasks "
+        "| average length, training paraphrases | single tasks, training paraphrases |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row, r in results.items():
         rates = " / ".join(f"{100 * rate:.0f}%" for rate in r["success_rates"])
+        paraphrases = r.get("train_language")
+        extra = f"{paraphrases['avg_len']:.2f} | {100 * paraphrases['task_success']:.1f}%" if paraphrases else "- | -"
         lines.append(
             f"| {row} | {r['steps']:,} | {r['training_minutes']:.1f} | {rates} | {r['avg_len']:.2f} "
-            f"| {100 * r['task_success']:.1f}% |"
+            f"| {100 * r['task_success']:.1f}% | {extra} |"
         )
     return "\n".join(lines)
 
@@ -139,11 +299,20 @@ def main(argv: list[str] | None = None) -> None:
     if not dataset.exists():
         main_job.generate_play_data(data_args, dataset)
     for row in args.rows:
+        if row == PEER_ROW:
+            print(f"== {row}: LeRobot's multi_task_dit on the labelled frames", flush=True)
+            run_peer_row(args, dataset)
+            continue
         argv_row = row_argv(args, row, dataset)
         print(f"== {row}: scripts/main.py {' '.join(argv_row)}", flush=True)
         main_job.main(argv_row)
+        if row in TRAIN_LANGUAGE_ROWS:
+            evaluate_row(main_job.parse_args(argv_row), goal_types=("train_language",))
     # Every finished row, also those of earlier calls with other --rows.
-    results = {row: row_result(main_job.parse_args(row_argv(args, row, dataset))) for row in ROWS}
+    jobs = {row: main_job.parse_args(row_argv(args, row, dataset)) for row in ROWS}
+    if labelled_dataset(args, dataset).exists():
+        jobs[PEER_ROW] = peer_job(args, labelled_dataset(args, dataset))
+    results = {row: row_result(job) for row, job in jobs.items()}
     results = {row: result for row, result in results.items() if result is not None}
     table = format_rows(results)
     (args.output_dir / "ablations.md").write_text(table + "\n")

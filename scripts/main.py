@@ -190,25 +190,36 @@ def generate_play_data(args: argparse.Namespace, dataset: Path) -> None:
     )
 
 
-def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple[list[str], int]:
-    """The training command and its torch threads. On 2 cores LeRobot's reader needs a loader
-    process of its own, and a second torch thread beside it only competes; with the data in
-    memory every core trains (RESULTS.md), or OMP_NUM_THREADS threads where the caller set it."""
+def mdt_policy_args(args: argparse.Namespace) -> list[str]:
+    """The job's --policy.* arguments: MDT with the job's preset, goals and --policy-arg fields."""
+    return [
+        "--policy.type=mdt",
+        f"--policy.preset={args.preset}",
+        f"--policy.device={args.device}",
+        "--policy.binary_gripper=true",  # CALVIN's gripper action is exactly +-1
+        f"--policy.goal_modalities={args.goal_modalities}",
+        *(f"--policy.{item}" for item in args.policy_arg),
+    ]
+
+
+def train_command(
+    args, dataset: Path, train_dir: Path, save_freq: int, policy_args: list[str] | None = None, env_args=()
+) -> tuple[list[str], int]:
+    """The training command and its torch threads, for MDT (`mdt_policy_args`) unless `policy_args`
+    names another policy; `env_args` are further --env.* settings. On 2 cores LeRobot's reader
+    needs a loader process of its own, and a second torch thread beside it only competes; with the
+    data in memory every core trains (RESULTS.md), or OMP_NUM_THREADS threads where the caller set it."""
     in_memory = args.loader == "in_memory" or (args.loader == "auto" and not args.cameras)
     if in_memory and args.cameras:
         raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=lerobot")
     entry = [sys.executable, "-m", "lerobot_mdt.train_in_memory"] if in_memory else [str(BIN / "lerobot-train")]
     command = [
         *entry,
-        "--policy.type=mdt",
-        f"--policy.preset={args.preset}",
-        f"--policy.device={args.device}",
-        "--policy.binary_gripper=true",  # CALVIN's gripper action is exactly +-1
+        *(mdt_policy_args(args) if policy_args is None else policy_args),
         "--env.type=calvin",
         f"--env.obs_type={'pixels_agent_pos' if args.cameras else 'state'}",
         f"--env.action_mode={args.action_mode}",
-        f"--policy.goal_modalities={args.goal_modalities}",
-        *(f"--policy.{item}" for item in args.policy_arg),
+        *env_args,
         f"--env_eval_freq={args.steps + 1}",
         f"--dataset.repo_id=local/{dataset.name}",
         f"--dataset.root={dataset.absolute()}",
@@ -223,6 +234,13 @@ def train_command(args, dataset: Path, train_dir: Path, save_freq: int) -> tuple
     ]
     threads = int(os.environ.get("OMP_NUM_THREADS", os.cpu_count() or 1)) if in_memory else 1
     return command, threads
+
+
+def eval_settings(args: argparse.Namespace) -> EvalSettings:
+    """How the job runs lerobot-eval."""
+    return EvalSettings(
+        args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite, args.video_size
+    )
 
 
 @contextmanager
@@ -256,9 +274,7 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
-    settings = EvalSettings(
-        args.scene, args.cameras, args.device, args.eval_batch_size, args.eval_seed, args.suite, args.video_size
-    )
+    settings = eval_settings(args)
 
     with stage(timings, out, "play data"):
         if not dataset.exists():

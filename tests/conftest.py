@@ -15,3 +15,12 @@ def closing():
     yield register
     for resource in reversed(opened):
         resource.close()
+
+
+@pytest.fixture
+def dataset_stub(tmp_path):
+    """A directory that passes for a LeRobot dataset where only its path matters (meta/info.json)."""
+    root = tmp_path / "play"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text("{}")
+    return root

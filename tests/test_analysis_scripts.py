@@ -97,14 +97,14 @@ def test_the_eval_commands_env_settings_are_the_calvin_env_configs(tmp_path):
     assert "--seed=1500" in command and "--eval.batch_size=2" in command
 
 
-def test_a_checkpoint_is_evaluated_in_the_action_mode_it_was_trained_for(tmp_path):
+def test_a_checkpoint_is_evaluated_in_the_env_settings_it_was_trained_with(tmp_path):
     (tmp_path / "train_config.json").write_text(
-        json.dumps({"env": {"type": "calvin", "action_mode": "absolute_rotvec"}})
+        json.dumps({"env": {"type": "calvin", "action_mode": "absolute_rotvec", "joined_state": True}})
     )
     command = evaluation.eval_command(evaluation.EvalSettings(), tmp_path, "long_horizon", 10, tmp_path / "out")
-    assert "--env.action_mode=absolute_rotvec" in command
+    assert "--env.action_mode=absolute_rotvec" in command and "--env.joined_state=true" in command
     (tmp_path / "train_config.json").write_text(json.dumps({"env": None}))  # trained without an env config
-    assert evaluation.trained_action_mode(tmp_path) == "relative"
+    assert evaluation.trained_env(tmp_path) == {"action_mode": "relative", "joined_state": False}
 
 
 def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
@@ -128,12 +128,10 @@ def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
     }
 
 
-def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path):
+def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path, dataset_stub):
     ablations = load_script("ablations")
     main = load_script("main")
-    dataset = tmp_path / "play"
-    (dataset / "meta").mkdir(parents=True)
-    (dataset / "meta" / "info.json").write_text("{}")
+    dataset = dataset_stub
     args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
     for row, (goals, fields, seed) in ablations.ROWS.items():
         job = main.parse_args(ablations.row_argv(args, row, dataset))
@@ -150,11 +148,9 @@ def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path):
         main.parse_args(["--dataset", str(tmp_path / "missing")])
 
 
-def test_ablation_table_and_plot_from_finished_rows(tmp_path):
+def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
     ablations, main = load_script("ablations"), load_script("main")
-    dataset = tmp_path / "play"
-    (dataset / "meta").mkdir(parents=True)
-    (dataset / "meta" / "info.json").write_text("{}")
+    dataset = dataset_stub
     args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
     jobs = {row: main.parse_args(ablations.row_argv(args, row, dataset)) for row in ("both", "language_only")}
     for row, (completed, task_successes) in {"both": (1.0, 1), "language_only": (3.0, 2)}.items():
@@ -166,13 +162,22 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path):
             path.mkdir(parents=True)
             (path / "eval_info.json").write_text(json.dumps(info))
         (jobs[row].output_dir / "timings.json").write_text(json.dumps({"training": 600.0}))
+    paraphrases = ablations.eval_dirs(main.JobPaths.of(jobs["language_only"]), "train_language")
+    for path, info in zip(
+        paraphrases,
+        (_eval_info("calvin", [(0, [2.0, 2.0])]), _eval_info("calvin_tasks", [(0, [1.0, 0.0])])),
+        strict=True,
+    ):
+        path.mkdir(parents=True)
+        (path / "eval_info.json").write_text(json.dumps(info))
     assert ablations.row_result(main.parse_args(ablations.row_argv(args, "both_uniform_goals", dataset))) is None
     results = {row: ablations.row_result(job) for row, job in jobs.items()}
     assert results["language_only"]["avg_len"] == 1.5 and results["both"]["avg_len"] == 0.5
     assert results["language_only"]["task_success"] == 1.0 and results["both"]["task_success"] == 0.5
+    assert results["language_only"]["train_language"]["avg_len"] == 2.0 and "train_language" not in results["both"]
     table = ablations.format_rows(results).splitlines()
-    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% |" in table
-    assert "| both | 3,000 | 10.0 | 50% / 0% / 0% / 0% / 0% | 0.50 | 50.0% |" in table
+    assert "| language_only | 6,000 | 10.0 | 50% / 50% / 50% / 0% / 0% | 1.50 | 100.0% | 2.00 | 50.0% |" in table
+    assert "| both | 3,000 | 10.0 | 50% / 0% / 0% / 0% / 0% | 0.50 | 50.0% | - | - |" in table
     ablations.plot_rows(results, tmp_path / "rows.png")
     assert (tmp_path / "rows.png").stat().st_size > 0
 

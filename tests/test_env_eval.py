@@ -88,6 +88,24 @@ def test_the_env_configs_render_size_reaches_the_envs_video_frames(closing):
         CalvinEnvConfig(task="open_drawer", render_size=-1)
 
 
+def test_joined_state_gives_policies_the_scene_in_observation_state(closing):
+    config = CalvinEnvConfig(task="open_drawer", obs_type="state", joined_state=True)
+    features = env_to_policy_features(config)
+    assert features["observation.state"].shape == (39,) and "observation.environment_state" not in features
+    joined = closing(config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    apart = CalvinEnvConfig(task="open_drawer", obs_type="state").create_envs(n_envs=1)
+    apart = closing(apart["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    observation, _ = joined.reset(seed=[3])
+    expected, _ = apart.reset(seed=[3])
+    assert set(observation) == {"agent_pos"} and joined.single_observation_space["agent_pos"].shape == (39,)
+    np.testing.assert_array_equal(
+        observation["agent_pos"], np.concatenate([expected["agent_pos"], expected["environment_state"]], axis=1)
+    )
+    batch = preprocess_observation(observation)
+    assert batch["observation.state"].shape == (1, 39) and "observation.environment_state" not in batch
+    assert joined.call("task_description") == apart.call("task_description")
+
+
 def test_all_tasks_suite_builds_one_env_per_task_with_its_instruction():
     assert parse_tasks("all_tasks") == TASK_NAMES
     assert parse_tasks(" open_drawer, close_drawer ") == ("open_drawer", "close_drawer")

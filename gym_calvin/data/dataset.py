@@ -117,9 +117,20 @@ def action_in_mode(absolute_action: np.ndarray, action_mode: str) -> np.ndarray:
     raise ValueError(f"no absolute form for action_mode {action_mode!r}; valid: absolute, absolute_rotvec")
 
 
-def play_features(cameras: bool = True, depth: bool = False, action_mode: str = "relative") -> dict[str, dict]:
+def _state_columns(joined_state: bool) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """(key, names) of the state columns: robot and scene apart, or with `joined_state` the scene's
+    values appended to `observation.state` (39) for policies that read only that key (LeRobot's
+    multi_task_dit, smolvla, pi0)."""
+    if joined_state:
+        return ((STATE, STATE_NAMES + ENVIRONMENT_STATE_NAMES),)
+    return ((STATE, STATE_NAMES), (ENVIRONMENT_STATE, ENVIRONMENT_STATE_NAMES))
+
+
+def play_features(
+    cameras: bool = True, depth: bool = False, action_mode: str = "relative", joined_state: bool = False
+) -> dict[str, dict]:
     """The LeRobot feature spec of a play dataset (cameras omitted for state-only data) whose
-    `action` column is in the env's `action_mode`."""
+    `action` column is in the env's `action_mode` (state columns: `_state_columns`)."""
     if action_mode not in ACTION_NAMES_OF_MODE:
         raise ValueError(f"unknown action_mode {action_mode!r}; valid: {', '.join(ACTION_NAMES_OF_MODE)}")
     features: dict[str, dict] = {}
@@ -127,8 +138,7 @@ def play_features(cameras: bool = True, depth: bool = False, action_mode: str = 
         for key, shape in ((STATIC_IMAGE, STATIC_IMAGE_SHAPE), (GRIPPER_IMAGE, GRIPPER_IMAGE_SHAPE)):
             features[key] = {"dtype": "video", "shape": shape, "names": ["height", "width", "channels"]}
     for key, names in (
-        (STATE, STATE_NAMES),
-        (ENVIRONMENT_STATE, ENVIRONMENT_STATE_NAMES),
+        *_state_columns(joined_state),
         (ACTION, ACTION_NAMES_OF_MODE[action_mode]),
         (ABSOLUTE_ACTION, ABSOLUTE_ACTION_NAMES),
     ):
@@ -220,12 +230,14 @@ class PlayDatasetWriter:
         cameras: bool = True,
         depth: bool = False,
         action_mode: str = "relative",
+        joined_state: bool = False,
         overwrite: bool = False,
     ):
         self.root = Path(root).absolute()
         self.repo_id = repo_id
-        self.features = play_features(cameras=cameras, depth=depth, action_mode=action_mode)
+        self.features = play_features(cameras=cameras, depth=depth, action_mode=action_mode, joined_state=joined_state)
         self.action_mode = action_mode
+        self.joined_state = joined_state
         self.overwrite = overwrite
         self.num_episodes = 0
         self.num_frames = 0
@@ -282,9 +294,15 @@ class PlayDatasetWriter:
             self._restore_sigterm()
 
     def add_frame(self, frame: Mapping[str, np.ndarray]) -> None:
-        """Append one frame (a value for every feature key, `action` as CALVIN's rel_actions) to the
-        current episode; other action modes store `absolute_action` in their form as `action`."""
+        """Append one frame (a value for every key of `play_features()`, `action` as CALVIN's
+        rel_actions) to the current episode; other action modes store `absolute_action` in their
+        form as `action`, and a joined-state writer appends the scene's state to the robot's."""
         dataset = self._require_open()
+        if self.joined_state and ENVIRONMENT_STATE in frame:
+            frame = dict(frame)
+            scene_state = frame.pop(ENVIRONMENT_STATE)
+            if STATE in frame:
+                frame[STATE] = np.concatenate([np.asarray(frame[STATE]), np.asarray(scene_state)])
         validated = self._validate_frame(frame)
         if self.action_mode != "relative":
             validated[ACTION] = action_in_mode(validated[ABSOLUTE_ACTION], self.action_mode)
