@@ -53,8 +53,9 @@ PEER_ROW = "multi_task_dit"
 ALL_ROWS = (*ROWS, PEER_ROW)
 # Rows evaluated with our training paraphrases as well as CALVIN's sentences.
 TRAIN_LANGUAGE_ROWS = ("language_only", PEER_ROW)
-# RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT steps.
-PEER_STEP_COST = 1.0
+# RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT
+# steps (2.98 against 5.04 steps/s side by side, one torch thread each).
+PEER_STEP_COST = 1.7
 # The stand-in text tower: CLIP's text architecture at the width of MDT's cpu preset, two layers.
 CLIP_STAND_IN = {
     "hidden_size": 128,
