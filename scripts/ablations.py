@@ -11,12 +11,15 @@ language goals only (RESULTS.md: 3,000 and 6,000 such steps took the same minute
 `--steps` is the language-only rows' count (the main job's) and the other rows get as many as fit
 in the same time.
 
-The row `multi_task_dit` is LeRobot's own language-conditioned diffusion transformer, trained with
-`lerobot-train` on the same dataset's labelled frames (`gym_calvin.data.labelled`, with the scene's
-state in `observation.state`, the only state it reads). Its config takes CLIP text towers only,
-loaded from the hub; offline it gets a randomly initialised frozen CLIP text tower with
-all-MiniLM-L6-v2's tokenizer (`random_clip_text_tower`). It and the language-only MDT are also
-evaluated with our training paraphrases (`--env.goal_type=train_language`) beside CALVIN's sentences.
+The row `multi_task_dit` is LeRobot's own language-conditioned diffusion transformer, trained by the
+main job's trainer (`lerobot-train` with the frames in memory) on the same dataset's labelled frames
+(`gym_calvin.data.labelled`, with the scene's state in `observation.state`, the only state it reads).
+Its config takes CLIP text towers only, loaded from the hub; offline it gets a randomly initialised
+frozen CLIP text tower with all-MiniLM-L6-v2's tokenizer (`random_clip_text_tower`), in
+<output-dir>/random_clip_text, whose absolute path the row's checkpoint keeps (move the directory and
+its evaluation no longer finds it). It and the language-only MDT are also evaluated with our training
+paraphrases (`--env.goal_type=train_language`) beside CALVIN's sentences; those evaluations' minutes
+go to the row's timings_train_language.json, apart from the main job's own.
 """
 
 from __future__ import annotations
@@ -137,6 +140,8 @@ def peer_policy_args(device: str, text_tower: Path) -> list[str]:
         "--policy.num_heads=4",
         "--policy.dropout=0.0",
         "--policy.optimizer_lr=1e-3",
+        # Chunks padded past an episode's end (the last action repeated) count in no loss, as in MDT.
+        "--policy.do_mask_loss_for_padding=true",
         # MDT samples a chunk in 10 DDIM steps; multi_task_dit's default is 100 DDPM steps.
         "--policy.noise_scheduler_type=DDIM",
         "--policy.num_inference_steps=10",
@@ -184,7 +189,7 @@ def run_peer_row(args: argparse.Namespace, dataset: Path) -> None:
     job = peer_job(args, labelled)
     paths = main_job.JobPaths.of(job)
     job.output_dir.mkdir(parents=True, exist_ok=True)
-    with main_job.stage(load_timings(job), job.output_dir, "training"):
+    with main_job.stage(load_timings(job, "language"), timings_file(job, "language"), "training"):
         if not (paths.train_dir / "checkpoints" / "last" / "pretrained_model").exists():
             policy = peer_policy_args(job.device, text_tower.absolute())
             command, threads = main_job.train_command(
@@ -194,8 +199,13 @@ def run_peer_row(args: argparse.Namespace, dataset: Path) -> None:
     evaluate_row(job, goal_types=("language", "train_language"))
 
 
-def load_timings(job: argparse.Namespace) -> dict:
-    path = job.output_dir / "timings.json"
+def timings_file(job: argparse.Namespace, goal_type: str) -> Path:
+    """The job's own timings.json, or another file for evaluations with another goal type."""
+    return job.output_dir / ("timings.json" if goal_type == "language" else f"timings_{goal_type}.json")
+
+
+def load_timings(job: argparse.Namespace, goal_type: str) -> dict:
+    path = timings_file(job, goal_type)
     return json.loads(path.read_text()) if path.exists() else {}
 
 
@@ -204,13 +214,12 @@ def evaluate_row(job: argparse.Namespace, goal_types: tuple[str, ...]) -> None:
     paths = main_job.JobPaths.of(job)
     checkpoint = paths.train_dir / "checkpoints" / "last" / "pretrained_model"
     settings = main_job.eval_settings(job)
-    timings = load_timings(job)
     for goal_type in goal_types:
         chains, tasks = eval_dirs(paths, goal_type)
-        suffix = "" if goal_type == "language" else f", {goal_type}"
-        with main_job.stage(timings, job.output_dir, f"evaluation: {job.chains} chains{suffix}"):
+        timings, path = load_timings(job, goal_type), timings_file(job, goal_type)
+        with main_job.stage(timings, path, f"evaluation: {job.chains} chains"):
             evaluate(settings, checkpoint, LONG_HORIZON, job.chains, chains, goal_type)
-        with main_job.stage(timings, job.output_dir, f"evaluation: single tasks x {job.task_episodes}{suffix}"):
+        with main_job.stage(timings, path, f"evaluation: single tasks x {job.task_episodes}"):
             evaluate(settings, checkpoint, job.suite, job.task_episodes, tasks, goal_type)
 
 

@@ -244,16 +244,16 @@ def eval_settings(args: argparse.Namespace) -> EvalSettings:
 
 
 @contextmanager
-def stage(timings: dict, out: Path, name: str):
-    """Time a stage of the job into `out`/timings.json. The file is kept across runs, and a stage that
-    finds its output and returns at once keeps the time it took when it ran, so a resumed job still
-    reports every stage."""
+def stage(timings: dict, path: Path, name: str):
+    """Time a stage of the job into the JSON file `path`. The file is kept across runs, and a stage
+    that finds its output and returns at once keeps the time it took when it ran, so a resumed job
+    still reports every stage."""
     start = time.time()
     yield
     elapsed = time.time() - start
     if elapsed > 1 or name not in timings:
         timings[name] = elapsed
-    (out / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+    path.write_text(json.dumps(timings, indent=1) + "\n")
 
 
 def format_timings(timings: dict) -> str:
@@ -276,20 +276,20 @@ def main(argv: list[str] | None = None) -> None:
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
     settings = eval_settings(args)
 
-    with stage(timings, out, "play data"):
+    with stage(timings, timings_path, "play data"):
         if not dataset.exists():
             generate_play_data(args, dataset)
 
     # Checkpoints at 1/(n+1), 2/(n+1), ... of the run for the learning curve, and the last one.
     save_freq = max(1, args.steps // (args.curve_checkpoints + 1))
-    with stage(timings, out, "training"):
+    with stage(timings, timings_path, "training"):
         if not checkpoint.exists():
             command, threads = train_command(args, dataset, train_dir, save_freq)
             run(command, out / f"{train_dir.name}.log", threads=threads)
 
-    with stage(timings, out, f"evaluation: {args.chains} chains"):
+    with stage(timings, timings_path, f"evaluation: {args.chains} chains"):
         chains_info = evaluate(settings, checkpoint, LONG_HORIZON, args.chains, paths.chains)
-    with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}"):
+    with stage(timings, timings_path, f"evaluation: single tasks x {args.task_episodes}"):
         tasks_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, paths.tasks)
     chains = calvin_table(chains_info, seed=args.eval_seed)
     tasks = task_suite_table(tasks_info)
@@ -298,13 +298,13 @@ def main(argv: list[str] | None = None) -> None:
         "## Single tasks, language goals\n\n" + format_task_table(tasks),
     ]
     if args.cameras:  # goal images need a camera policy
-        with stage(timings, out, f"evaluation: single tasks x {args.task_episodes}, image goals"):
+        with stage(timings, timings_path, f"evaluation: single tasks x {args.task_episodes}, image goals"):
             image_info = evaluate(settings, checkpoint, args.suite, args.task_episodes, paths.tasks_image, "image")
         sections.append("## Single tasks, image goals\n\n" + format_task_table(task_suite_table(image_info)))
 
     curve_plot = None
     if args.curve_checkpoints > 0:
-        with stage(timings, out, "learning curve"):
+        with stage(timings, timings_path, "learning curve"):
             steps = [save_freq * k for k in range(1, args.curve_checkpoints + 1) if save_freq * k < args.steps]
             minutes = timings["training"] / 60
             curve = learning_curve(settings, train_dir, args.curve_chains, args.curve_task_episodes, minutes, steps)

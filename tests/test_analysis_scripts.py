@@ -70,9 +70,9 @@ def test_language_separability_compares_each_evaluation_sentence_with_the_paraph
 def test_main_job_timings_survive_a_resumed_run(tmp_path):
     main = load_script("main")
     timings = {"play data": 250.0}
-    with main.stage(timings, tmp_path, "play data"):  # output found: returns at once
+    with main.stage(timings, tmp_path / "timings.json", "play data"):  # output found: returns at once
         pass
-    with main.stage(timings, tmp_path, "training"):
+    with main.stage(timings, tmp_path / "timings.json", "training"):
         main.time.sleep(1.1)
     assert timings["play data"] == 250.0 and timings["training"] >= 1.1
     assert json.loads((tmp_path / "timings.json").read_text()) == timings

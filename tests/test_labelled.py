@@ -112,6 +112,10 @@ def test_export_refuses_unlabelled_data_and_keeps_what_is_at_its_target(tmp_path
     with pytest.raises(FileExistsError):
         export_labelled(labelled_play, target, "local/mine")
     assert (target / "notes.txt").read_text() == "keep"
+    joined = tmp_path / "joined"
+    export_labelled(labelled_play, joined, "local/joined", joined_state=True)
+    with pytest.raises(ValueError, match="has no observation.environment_state"):
+        export_labelled(joined, tmp_path / "again", "local/again")
 
 
 def test_a_joined_state_writer_takes_the_two_states_apart_or_joined(tmp_path):

@@ -57,6 +57,7 @@ def test_the_peer_rows_settings_parse_into_multi_task_dit_and_name_its_own_direc
     config = draccus.parse(MultiTaskDiTConfig, args=[f"--{flag}" for flag in flags])
     assert (config.horizon, config.n_action_steps, config.n_obs_steps) == (10, 10, 1)
     assert (config.hidden_dim, config.num_layers, config.text_encoder_name) == (128, 5, str(text_tower))
+    assert config.do_mask_loss_for_padding
 
 
 @pytest.mark.slow

@@ -5,10 +5,12 @@ are given, with the frame's `task` as its instruction. On play data most frames 
 instruction (task ""), and an action chunk that runs past the end of a labelled stretch would
 teach the instruction what the robot did after it. The export keeps only the labelled frames and
 makes every stretch of consecutive frames with one instruction an episode of its own, so chunks end
-with the instruction's stretch. Each such episode is one language window (its whole length) of the
-new dataset, which stays a gym_calvin play dataset. `joined_state` appends the scene's state to
+with the instruction's stretch (a policy that pads chunks past an episode's end should mask the padded
+actions out of its loss). Each such episode is one language window (its whole length) of the new
+dataset, which keeps the play-data schema. `joined_state` appends the scene's state to
 `observation.state` for policies that read no `observation.environment_state`
-(`gym_calvin.data.dataset.play_features`); the env's `--env.joined_state=true` matches it.
+(`gym_calvin.data.dataset.play_features`); the env's `--env.joined_state=true` matches it, and MDT's
+state presets, which read the scene apart, do not train on such a dataset.
 
     .venv/bin/python -m gym_calvin.data.labelled outputs/main/play_D_... outputs/labelled --joined-state
 """
@@ -39,7 +41,7 @@ from gym_calvin.data.dataset import (
 
 @dataclass(frozen=True)
 class Stretch:
-    """Frames `start`..`end` (inclusive, indices of the source dataset) of one episode, all with `sentence`."""
+    """Frames `start`..`end` (inclusive, rows of the source dataset) of one episode, all with `sentence`."""
 
     episode_index: int
     start: int
@@ -68,15 +70,13 @@ def _action_mode(features: dict) -> str:
     raise ValueError(f"the dataset's action names {names} match none of the env's action modes")
 
 
-def _task_name(annotations, stretch: Stretch) -> str:
-    """The task name of the language window the stretch's first frame took its sentence from."""
+def _task_name(annotations, index: int, sentence: str) -> str:
+    """The task name of the language window that gave the frame of dataset `index` its sentence."""
     covering = annotations[
-        (annotations.start_index <= stretch.start)
-        & (annotations.end_index >= stretch.start)
-        & (annotations.sentence == stretch.sentence)
+        (annotations.start_index <= index) & (annotations.end_index >= index) & (annotations.sentence == sentence)
     ]
     if covering.empty:
-        raise ValueError(f"frame {stretch.start} has the task {stretch.sentence!r} but no window gives it")
+        raise ValueError(f"frame {index} has the task {sentence!r} but no language window gives it")
     return str(covering.task_name.iloc[0])
 
 
@@ -87,8 +87,10 @@ def export_labelled(
     through `PlayDatasetWriter`); returns the number of frames written."""
     play_root = Path(play_root)
     annotations = read_language_annotations(play_root)
-    source = LeRobotDataset(f"local/{play_root.name}", root=play_root)
+    source = LeRobotDataset(f"local/{play_root.name}", root=play_root, return_uint8=True)
     features = source.meta.features
+    if ENVIRONMENT_STATE not in features:
+        raise ValueError(f"{play_root} has no {ENVIRONMENT_STATE}: export from a play dataset with the scene apart")
     cameras = bool(source.meta.camera_keys)
     depth = STATIC_DEPTH in features and GRIPPER_DEPTH in features
     action_mode = _action_mode(features)
@@ -96,7 +98,8 @@ def export_labelled(
     # Vectors are read at once; depth maps (~160 kB a frame) and video frames one frame at a time.
     vectors = [key for key, spec in wanted.items() if spec["dtype"] != "video" and len(spec["shape"]) == 1]
     maps = [key for key, spec in wanted.items() if spec["dtype"] != "video" and len(spec["shape"]) > 1]
-    columns = source.hf_dataset.select_columns([*vectors, "episode_index", "task_index"]).with_format("numpy")[:]
+    columns = source.hf_dataset.select_columns([*vectors, "index", "episode_index", "task_index"])
+    columns = columns.with_format("numpy")[:]
     frames_of_maps = source.hf_dataset.select_columns(maps).with_format("numpy") if maps else None
     task_of_index = list(source.meta.tasks.index)
     tasks = [task_of_index[int(i)] for i in columns["task_index"]]
@@ -120,12 +123,12 @@ def export_labelled(
                     frame.update({key: np.asarray(value) for key, value in frames_of_maps[row].items()})
                 if cameras:
                     item = source[row]
-                    for key in source.meta.camera_keys:  # decoded as float CHW in [0, 1]
-                        image = item[key].permute(1, 2, 0).numpy() * 255
-                        frame[key] = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+                    for key in source.meta.camera_keys:  # decoded as uint8 CHW
+                        frame[key] = item[key].permute(1, 2, 0).numpy()
                 writer.add_frame(frame)
             length = stretch.end - stretch.start + 1
-            window = LanguageWindow(0, length - 1, _task_name(annotations, stretch), stretch.sentence)
+            task_name = _task_name(annotations, int(columns["index"][stretch.start]), stretch.sentence)
+            window = LanguageWindow(0, length - 1, task_name, stretch.sentence)
             writer.save_episode(windows=[window])
             written += length
     return written
