@@ -189,8 +189,9 @@ def run_peer_row(args: argparse.Namespace, dataset: Path) -> None:
     job = peer_job(args, labelled)
     paths = main_job.JobPaths.of(job)
     job.output_dir.mkdir(parents=True, exist_ok=True)
-    with main_job.stage(load_timings(job, "language"), timings_file(job, "language"), "training"):
-        if not (paths.train_dir / "checkpoints" / "last" / "pretrained_model").exists():
+    path = timings_file(job, "language")
+    with main_job.stage(main_job.read_timings(path), path, "training"):
+        if not paths.checkpoint.exists():
             policy = peer_policy_args(job.device, text_tower.absolute())
             command, threads = main_job.train_command(
                 job, labelled, paths.train_dir, job.steps, policy_args=policy, env_args=["--env.joined_state=true"]
@@ -204,23 +205,18 @@ def timings_file(job: argparse.Namespace, goal_type: str) -> Path:
     return job.output_dir / ("timings.json" if goal_type == "language" else f"timings_{goal_type}.json")
 
 
-def load_timings(job: argparse.Namespace, goal_type: str) -> dict:
-    path = timings_file(job, goal_type)
-    return json.loads(path.read_text()) if path.exists() else {}
-
-
 def evaluate_row(job: argparse.Namespace, goal_types: tuple[str, ...]) -> None:
     """A row's chains and single tasks with each goal type, as the main job evaluates them."""
     paths = main_job.JobPaths.of(job)
-    checkpoint = paths.train_dir / "checkpoints" / "last" / "pretrained_model"
     settings = main_job.eval_settings(job)
     for goal_type in goal_types:
         chains, tasks = eval_dirs(paths, goal_type)
-        timings, path = load_timings(job, goal_type), timings_file(job, goal_type)
+        path = timings_file(job, goal_type)
+        timings = main_job.read_timings(path)
         with main_job.stage(timings, path, f"evaluation: {job.chains} chains"):
-            evaluate(settings, checkpoint, LONG_HORIZON, job.chains, chains, goal_type)
+            evaluate(settings, paths.checkpoint, LONG_HORIZON, job.chains, chains, goal_type)
         with main_job.stage(timings, path, f"evaluation: single tasks x {job.task_episodes}"):
-            evaluate(settings, checkpoint, job.suite, job.task_episodes, tasks, goal_type)
+            evaluate(settings, paths.checkpoint, job.suite, job.task_episodes, tasks, goal_type)
 
 
 def eval_dirs(paths, goal_type: str) -> tuple[Path, Path]:
@@ -250,7 +246,7 @@ def row_result(job: argparse.Namespace) -> dict | None:
             "task_success": tasks["mean_rate"],
         }
         if result is None:
-            timings = json.loads((job.output_dir / "timings.json").read_text())
+            timings = main_job.read_timings(timings_file(job, "language"))
             result = {"steps": job.steps, "training_minutes": timings["training"] / 60, **numbers}
         else:
             result[goal_type] = numbers

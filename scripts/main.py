@@ -174,6 +174,11 @@ class JobPaths:
             tasks_image=train_dir / f"{tasks}_image_goals",
         )
 
+    @property
+    def checkpoint(self) -> Path:
+        """The training's last checkpoint, what the evaluations run."""
+        return self.train_dir / "checkpoints" / "last" / "pretrained_model"
+
 
 def generate_play_data(args: argparse.Namespace, dataset: Path) -> None:
     """The job's play data: --frames frames of scene --scene with the data seed, at `dataset`."""
@@ -243,6 +248,11 @@ def eval_settings(args: argparse.Namespace) -> EvalSettings:
     )
 
 
+def read_timings(path: Path) -> dict:
+    """The stage timings kept at `path` by earlier runs; {} before the first."""
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 @contextmanager
 def stage(timings: dict, path: Path, name: str):
     """Time a stage of the job into the JSON file `path`. The file is kept across runs, and a stage
@@ -271,9 +281,9 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     paths = JobPaths.of(args)
     dataset, train_dir = paths.dataset, paths.train_dir
-    checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
+    checkpoint = paths.checkpoint
     timings_path = out / "timings.json"
-    timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+    timings = read_timings(timings_path)
     settings = eval_settings(args)
 
     with stage(timings, timings_path, "play data"):
