@@ -34,6 +34,7 @@ from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
+from gym_calvin.sim.camera import FixedCamera, camera_image
 from gym_calvin.sim.orientation import euler_from_rotvec
 from gym_calvin.sim.robot import PandaRobot
 from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene
@@ -74,6 +75,12 @@ GRASPED_BLOCK_OPENING = BLOCK_HEIGHT
 def _check_choice(name: str, value: str, choices) -> None:
     if value not in choices:
         raise ValueError(f"Unknown {name} {value!r}; valid values: {', '.join(choices)}")
+
+
+def load_world(client: PhysicsClient, scene: str) -> tuple[PandaRobot, TabletopScene]:
+    """The robot and one scene's tabletop, loaded into an empty client."""
+    robot = PandaRobot(client)
+    return robot, TabletopScene(client, scene, robot.uid)
 
 
 class CalvinEnv(gym.Env):
@@ -130,13 +137,20 @@ class CalvinEnv(gym.Env):
         self._p = PhysicsClient()
         self.renderer = renderer
         self._renderer = self._start_renderer(renderer)
-        self._build_world()
         self._static_view = self._p.computeViewMatrix(
             STATIC_CAMERA["eye"], STATIC_CAMERA["target"], STATIC_CAMERA["up"]
         )
         self._static_projection = self._p.computeProjectionMatrixFOV(
             STATIC_CAMERA["fov"], 1.0, STATIC_CAMERA["near"], STATIC_CAMERA["far"]
         )
+        self._static_camera = FixedCamera(
+            self._p,
+            self._renderer,
+            self._static_view,
+            self._static_projection,
+            load_world=lambda client: load_world(client, scene)[1].fixed_links(),
+        )
+        self._build_world()
         self._gripper_projection = self._p.computeProjectionMatrixFOV(
             GRIPPER_CAMERA["fov"], 1.0, GRIPPER_CAMERA["near"], GRIPPER_CAMERA["far"]
         )
@@ -179,22 +193,17 @@ class CalvinEnv(gym.Env):
             )
         return pybullet.ER_BULLET_HARDWARE_OPENGL
 
-    def _camera_image(self, size: int, view, projection) -> np.ndarray:
-        _, _, rgba, _, _ = self._p.getCameraImage(
-            size, size, view, projection, renderer=self._renderer, flags=pybullet.ER_NO_SEGMENTATION_MASK
-        )
-        return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3].copy()
-
     def render_static(self) -> np.ndarray:
-        return self._camera_image(STATIC_CAMERA["size"], self._static_view, self._static_projection)
+        return self._static_camera.image(STATIC_CAMERA["size"])
 
     def render_gripper(self) -> np.ndarray:
-        return self._camera_image(GRIPPER_CAMERA["size"], self._robot.gripper_camera_view(), self._gripper_projection)
+        view = self._robot.gripper_camera_view()
+        return camera_image(self._p, self._renderer, GRIPPER_CAMERA["size"], view, self._gripper_projection)[0]
 
     def render(self) -> np.ndarray:
         """The static camera's RGB image at render_size (200, its observation size, by default): the
         frames of lerobot-eval's videos, which cost a render at every step of a recorded episode."""
-        return self._camera_image(self.render_size, self._static_view, self._static_projection)
+        return self._static_camera.image(self.render_size)
 
     # --- state --------------------------------------------------------------------------------
 
@@ -202,6 +211,10 @@ class CalvinEnv(gym.Env):
     def physics(self) -> PhysicsClient:
         """The PyBullet client (for tools and tests that need to poke the simulation)."""
         return self._p
+
+    @property
+    def static_camera(self) -> FixedCamera:
+        return self._static_camera
 
     @property
     def robot(self) -> PandaRobot:
@@ -315,8 +328,8 @@ class CalvinEnv(gym.Env):
         warm-start impulses across teleports and even across restoreState, and drops stale pairs a
         few at a time, so an episode's physics would otherwise depend on the episodes before it.
         """
-        self._robot = PandaRobot(self._p)
-        self._scene = TabletopScene(self._p, self.scene, self._robot.uid)
+        self._robot, self._scene = load_world(self._p, self.scene)
+        self._static_camera.fix_links(self._scene.fixed_links())
         self._world_used = False
 
     def _reset_robot(self, robot_obs, symbolic: dict | None):
@@ -371,5 +384,6 @@ class CalvinEnv(gym.Env):
 
     def close(self):
         if self._p is not None:
+            self._static_camera.close()
             self._p.close()
             self._p = None

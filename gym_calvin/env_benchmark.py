@@ -29,10 +29,18 @@ def _mean_ms(seconds: list[float]) -> float:
 
 
 def measure_env(
-    scene: str = "D", obs_type: str = "pixels_agent_pos", steps: int = 300, seed: int = 0, renderer: str = "tiny"
+    scene: str = "D",
+    obs_type: str = "pixels_agent_pos",
+    steps: int = 300,
+    seed: int = 0,
+    renderer: str = "tiny",
+    layered: bool | None = None,
 ) -> dict:
-    """Steps/s, reset time and a per-part breakdown (ms per step) for one observation type."""
+    """Steps/s, reset time and a per-part breakdown (ms per step) for one observation type;
+    `layered` False renders the static camera in full every frame (None: the renderer's default)."""
     env = CalvinEnv(scene=scene, task="long_horizon", obs_type=obs_type, renderer=renderer)
+    if layered is not None:
+        env.static_camera.layered = layered
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-ACTION_SCALE, ACTION_SCALE, size=(steps, 7)).astype(np.float32)
     actions[:, 6] = np.sign(actions[:, 6])
@@ -85,6 +93,7 @@ def measure_env(
         "scene": scene,
         "obs_type": obs_type,
         "renderer": renderer,
+        "layered_static_camera": env.static_camera.layered if obs_type != "state" else None,
         "steps": steps,
         "steps_per_s": steps_per_s,
         "reset_ms": _mean_ms(reset_s),

@@ -5,7 +5,9 @@
 For each observation type (both cameras, static camera only, state only) it prints env steps/s,
 the reset time and the mean per-step time of each part of a step (`gym_calvin.env_benchmark`);
 with several renderers, the camera observations once per renderer, one after the other in this
-process (PyBullet's `egl` needs an EGL driver: a GPU's, or Mesa's software one on a CPU).
+process (PyBullet's `egl` needs an EGL driver: a GPU's, or Mesa's software one on a CPU). With
+TinyRenderer the camera observations run twice, the static camera layered over its once-rendered
+fixed geometry (the env's default, `gym_calvin.sim.camera`) and rendered in full every frame.
 """
 
 from __future__ import annotations
@@ -28,16 +30,19 @@ def main() -> None:
     args = parser.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})
+    layerings = {"tiny": (True, False), "egl": (False,)}
     results = [
-        measure_env(args.scene, obs_type, args.steps, renderer=renderer)
+        measure_env(args.scene, obs_type, args.steps, renderer=renderer, layered=layered)
         for renderer in args.renderers
         for obs_type in ("pixels_agent_pos", "pixels_static")
+        for layered in layerings[renderer]
     ]
     results.append(measure_env(args.scene, "state", args.state_steps))
     for result in results:
         breakdown = ", ".join(f"{k} {v:.2f}" for k, v in result["ms_per_step"].items())
         print(
-            f"{result['obs_type']:>16} ({result['renderer']}): {result['steps_per_s']:7.1f} steps/s, "
+            f"{result['obs_type']:>16} ({result['renderer']}"
+            f"{', layered' if result['layered_static_camera'] else ''}): {result['steps_per_s']:7.1f} steps/s, "
             f"reset {result['reset_ms']:.2f} ms | ms/step: {breakdown}"
         )
     print(json.dumps(results))

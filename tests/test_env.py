@@ -74,7 +74,9 @@ def test_cameras_see_the_desk_and_blocks(closing):
     np.testing.assert_array_equal(env.render(), static)
     red = (static[..., 0] > 150) & (static[..., 1] < 80) & (static[..., 2] < 80)
     assert red.sum() > 20, "the red block on the table should be visible"
-    # Moving the desk away changes much of the static image: the camera looks at the desk.
+    # Moving the desk away changes much of the static image: the camera looks at the desk (rendered
+    # in full: the layered camera draws the desk's body, which never moves in the env, only once).
+    env.static_camera.layered = False
     env.physics.resetBasePositionAndOrientation(env.tabletop.desk_uid, (0, 0, -20), (0, 0, 0, 1))
     changed = np.abs(env.render().astype(int) - static.astype(int)).sum(-1) > 30
     assert changed.mean() > 0.25

@@ -143,6 +143,10 @@ class TabletopScene:
         self._button_pressed = False
         self._show_lights()
 
+    def fixed_links(self) -> tuple[tuple[int, int], ...]:
+        """The (body, link) pairs that never move nor change colour: the desk's body and the floor."""
+        return (self.desk_uid, -1), (self.ground_uid, -1)
+
     # --- lights -------------------------------------------------------------------------------
 
     def update_lights(self):
