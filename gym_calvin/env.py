@@ -209,7 +209,9 @@ class CalvinEnv(gym.Env):
 
     @property
     def physics(self) -> PhysicsClient:
-        """The PyBullet client (for tools and tests that need to poke the simulation)."""
+        """The PyBullet client (for tools and tests that need to poke the simulation). The static
+        camera draws the desk's body and the ground once: move or recolour them only with
+        `static_camera.layered = False`."""
         return self._p
 
     @property

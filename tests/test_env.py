@@ -100,6 +100,7 @@ def test_egl_renderer_renders_or_raises_a_clear_error():
     else:
         obs, _ = env.reset(seed=0)
         assert obs["pixels"]["static"].shape == (200, 200, 3)
+        assert not env.static_camera.layered  # OpenGL draws transparent shapes into its depth buffer
         env.close()
 
 

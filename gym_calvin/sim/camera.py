@@ -2,9 +2,10 @@
 
 PyBullet's CPU renderer (TinyRenderer) visits every pixel of each front-facing triangle's screen
 box, whether the triangle ends up hidden or not, and skips a shape whose colour has alpha 0. The
-desk's body and the floor fill most of the static camera's view, and with the camera fixed their
+desk's body fills most of the static camera's view, and with the camera fixed its (and the robot
+pedestal's)
 colour and depth never change: TinyRenderer lights each fragment from its own surface only (we
-render without shadows). So `FixedCamera` renders them once per image size (in a copy of the
+render without shadows). So `FixedCamera` renders those once per image size (in a copy of the
 world, everything else made transparent), and each frame renders the moving bodies alone (the
 fixed shapes made transparent) and keeps, pixel by pixel, the nearer of the two: the image one
 full render gives, except where a moving surface and a fixed one lie within the depth buffer's
@@ -38,7 +39,7 @@ class VisualShape:
 def visual_shapes(client, body: int) -> list[VisualShape]:
     """The body's visual shapes with their current colours, in PyBullet's order."""
     shapes, per_link = [], {}
-    for data in client.getVisualShapeData(body):
+    for data in client.getVisualShapeData(body):  # a link's shapes in its shapeIndex order
         link = data[1]
         index = per_link.get(link, 0)
         per_link[link] = index + 1
@@ -49,11 +50,15 @@ def visual_shapes(client, body: int) -> list[VisualShape]:
 def fixed_shapes(client, links: LinkIds) -> list[VisualShape]:
     """The visual shapes of the (body, link) pairs in links, refusing a link that has none."""
     links = set(links)
-    shapes = [s for body in range(client.getNumBodies()) for s in visual_shapes(client, body)]
-    shapes = [s for s in shapes if (s.body, s.link) in links]
-    if {(s.body, s.link) for s in shapes} != links:
-        raise ValueError(f"every fixed link needs a visual shape; got {sorted(links)}")
+    shapes = [s for s in all_shapes(client) if (s.body, s.link) in links]
+    missing = links - {(s.body, s.link) for s in shapes}
+    if missing:
+        raise ValueError(f"every fixed link needs a visual shape; these (body, link) have none: {sorted(missing)}")
     return shapes
+
+
+def all_shapes(client) -> list[VisualShape]:
+    return [s for i in range(client.getNumBodies()) for s in visual_shapes(client, client.getBodyUniqueId(i))]
 
 
 def camera_image(client, renderer: int, size: int, view, projection) -> tuple[np.ndarray, np.ndarray]:
@@ -89,12 +94,25 @@ class FixedCamera:
         self._view = view
         self._projection = projection
         self._load_world = load_world
-        self.layered = renderer == pybullet.ER_TINY_RENDERER
+        self._layered = renderer == pybullet.ER_TINY_RENDERER
         self._fixed: list[VisualShape] = []
         self._copy: PhysicsClient | None = None
         self._backgrounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
+    @property
+    def layered(self) -> bool:
+        return self._layered
+
+    @layered.setter
+    def layered(self, on: bool) -> None:
+        if on and self._renderer != pybullet.ER_TINY_RENDERER:
+            raise ValueError("layered images need TinyRenderer (renderer='tiny')")
+        self._layered = on
+
     def fix_links(self, links: LinkIds) -> None:
+        """Call on a freshly built world: once a shape's colour has been changed, PyBullet reports
+        that colour for every shape of its link (it renders each in its own), so the colours to
+        restore are read here."""
         self._fixed = fixed_shapes(self._p, links)
 
     def image(self, size: int) -> np.ndarray:
@@ -102,8 +120,8 @@ class FixedCamera:
         if not self.layered:
             return self._render(self._p, size)[0]
         rgb, depth, background_rgb, background_depth = self.layers(size)
-        # Strictly nearer: where a moving surface lies flush with a fixed one, a full render shows
-        # the fixed one, except where float rounding of the depth decides otherwise.
+        # Strictly nearer, so empty pixels (both at the far depth) keep the background; where a
+        # moving and a fixed surface tie in depth, a full render's draw order may pick either.
         return np.where((depth < background_depth)[..., None], rgb, background_rgb)
 
     def layers(self, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -124,8 +142,7 @@ class FixedCamera:
         if self._copy is None:
             self._copy = PhysicsClient()
             fixed = set(self._load_world(self._copy))
-            shapes = [s for body in range(self._copy.getNumBodies()) for s in visual_shapes(self._copy, body)]
-            set_visible(self._copy, [s for s in shapes if (s.body, s.link) not in fixed], False)
+            set_visible(self._copy, [s for s in all_shapes(self._copy) if (s.body, s.link) not in fixed], False)
         self._backgrounds[size] = self._render(self._copy, size)
         return self._backgrounds[size]
 

@@ -144,7 +144,8 @@ class TabletopScene:
         self._show_lights()
 
     def fixed_links(self) -> tuple[tuple[int, int], ...]:
-        """The (body, link) pairs that never move nor change colour: the desk's body and the floor."""
+        """The (body, link) pairs that never move nor change colour: the desk's body and the ground
+        (of which only the robot's pedestal is drawn)."""
         return (self.desk_uid, -1), (self.ground_uid, -1)
 
     # --- lights -------------------------------------------------------------------------------
