@@ -272,18 +272,41 @@ def format_rows(results: dict[str, dict]) -> str:
 
 
 def plot_rows(results: dict[str, dict], path: Path) -> None:
+    """Average length and single-task success per row, with CALVIN's sentences and (where a row was
+    evaluated with them) our training paraphrases; the span between the default's two seeds shaded
+    as the run-to-run noise."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     rows = list(results)
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 0.6 * len(rows) + 1.5), sharey=True)
-    left.barh(rows, [results[r]["avg_len"] for r in rows])
-    left.set_xlabel("average length (chains)")
-    right.barh(rows, [100 * results[r]["task_success"] for r in rows])
-    right.set_xlabel("single-task success (%)")
-    left.invert_yaxis()
+    y = np.arange(len(rows))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 0.7 * len(rows) + 1.8), sharey=True)
+    for ax, key, scale, label in zip(
+        axes,
+        ("avg_len", "task_success"),
+        (1, 100),
+        ("average length (chains)", "single-task success (%)"),
+        strict=True,
+    ):
+        seeds = [results[r][key] * scale for r in ("language_only", "language_only_seed_1") if r in results]
+        if len(seeds) == 2:
+            ax.axvspan(min(seeds), max(seeds), color="0.85", label="the default's two seeds")
+        ax.barh(y - 0.2, [results[r][key] * scale for r in rows], height=0.4, label="CALVIN's sentences")
+        paraphrased = [r for r in rows if "train_language" in results[r]]
+        ax.barh(
+            [y[rows.index(r)] + 0.2 for r in paraphrased],
+            [results[r]["train_language"][key] * scale for r in paraphrased],
+            height=0.4,
+            hatch="//",
+            label="our training paraphrases",
+        )
+        ax.set_xlabel(label)
+    axes[0].set_yticks(y, rows)
+    axes[0].invert_yaxis()
+    axes[1].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
