@@ -3,8 +3,7 @@
 PyBullet's CPU renderer (TinyRenderer) visits every pixel of each front-facing triangle's screen
 box, whether the triangle ends up hidden or not, and skips a shape whose colour has alpha 0. The
 desk's body fills most of the static camera's view, and with the camera fixed its (and the robot
-pedestal's)
-colour and depth never change: TinyRenderer lights each fragment from its own surface only (we
+pedestal's) colour and depth never change: TinyRenderer lights each fragment from its own surface only (we
 render without shadows). So `FixedCamera` renders those once per image size (in a copy of the
 world, everything else made transparent), and each frame renders the moving bodies alone (the
 fixed shapes made transparent) and keeps, pixel by pixel, the nearer of the two: the image one
@@ -83,10 +82,10 @@ class FixedCamera:
 
     Those links are rendered in a copy of the world, built by `load_world(client)` into an empty
     client (which returns the copy's fixed links), with everything else made transparent: PyBullet
-    does not report every shape's colour (a mesh's material, say), so shapes it hides must stay
-    hidden. In the world itself only the fixed links are hidden and shown again, plain boxes whose
-    colours it does report. `layered` is on for TinyRenderer only (the OpenGL renderer's cost does
-    not work this way); turning it off renders every frame in full (the benchmarks' baseline)."""
+    does not report every shape's colour faithfully (see `fix_links`), so shapes it hides there stay
+    hidden. In the world itself only the fixed links are hidden and shown again, in the colours read
+    when the world was built. `layered` is on for TinyRenderer only (OpenGL draws transparent shapes
+    into its depth buffer); turning it off renders every frame in full (the benchmarks' baseline)."""
 
     def __init__(self, client, renderer: int, view, projection, load_world: Callable[[PhysicsClient], LinkIds]):
         self._p = client
