@@ -5,7 +5,8 @@ For one observation type (both cameras, static camera only, state only) `measure
 steps/s (end to end through `CalvinEnv.step`), the reset time, and the mean per-step time of the parts
 of a step measured one by one: IK and motor commands, 8 physics substeps, task check (lights, scene
 state, oracle), each camera, and state-observation assembly. `measure_vector_env` gives the total
-steps/s of several envs in gymnasium's AsyncVectorEnv.
+steps/s of several envs in gymnasium's AsyncVectorEnv. `measure_goal_resets` times image-goal
+evaluation's goal rendering over the chains lerobot-eval runs.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 from gym_calvin.env import CalvinEnv
+from gym_calvin.goal_images import GoalRenderer, make_calvin_env
+from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.scene import SUBSTEPS
 from gym_calvin.sim.scene_obs import to_rgb_order
@@ -135,3 +138,37 @@ def measure_env_section(steps: int, state_steps: int, vector_steps: int) -> dict
     }
     result["parallel_both_cameras"] = [measure_vector_env(n, "pixels_agent_pos", vector_steps) for n in (1, 2)]
     return result
+
+
+def measure_goal_resets(chains: int = 100, seed: int = 1000, scene: str = "D") -> dict:
+    """Image-goal evaluation's goal rendering on the chains of seeds seed, seed + 1, ... (lerobot-eval's
+    chains from `--seed`): the env's reset, which renders the first subtask's goal, and, for the chain
+    a policy finishes, all five goals (`GoalRenderer.render`, from the same start state), the most a
+    chain can render. Both cameras, as an image-goal policy observes."""
+    env = make_calvin_env(goal_type="image", scene=scene, task=LONG_HORIZON, obs_type="pixels_agent_pos")
+    renderer = GoalRenderer(scene, env.unwrapped.renderer)
+    reset_s, chain_s, reached = [], [], 0
+    try:
+        for index in range(chains):
+            start = time.perf_counter()
+            env.reset(seed=seed + index)
+            reset_s.append(time.perf_counter() - start)
+            calvin = env.unwrapped
+            rng = np.random.default_rng(seed + index)
+            start = time.perf_counter()
+            _, done = renderer.render(calvin.subtasks, calvin.scene_obs(), calvin.robot_obs(), rng)
+            chain_s.append(time.perf_counter() - start)
+            reached += sum(done)
+    finally:
+        renderer.close()
+        env.close()
+    return {
+        "scene": scene,
+        "chains": chains,
+        "seed": seed,
+        "reset_s": float(np.mean(reset_s)),
+        "reset_max_s": float(np.max(reset_s)),
+        "five_goals_s": float(np.mean(chain_s)),
+        "goals_reached": reached,
+        "goals": 5 * chains,
+    }

@@ -6,7 +6,7 @@ import pytest
 import torch
 from script_loader import load_script
 
-from gym_calvin.env_benchmark import measure_env
+from gym_calvin.env_benchmark import measure_env, measure_goal_resets
 from lerobot_mdt.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
 from lerobot_mdt.benchmark.policies import POLICIES, QUICK
 from lerobot_mdt.benchmark.report import compute_ratios, markdown, targets
@@ -138,6 +138,13 @@ def test_env_section_measures_steps_resets_and_parts():
     result = measure_env(obs_type="state", steps=2)
     assert result["steps_per_s"] > 0 and result["reset_ms"] > 0
     assert {"ik", "physics", "task_check", "state_obs"} <= set(result["ms_per_step"])
+
+
+def test_goal_resets_time_the_first_goal_and_all_five():
+    result = measure_goal_resets(chains=1)
+    assert result["chains"] == 1 and result["goals"] == 5
+    assert result["goals_reached"] == 5  # the scripted agent does the first chain's five tasks
+    assert 0 < result["reset_s"] <= result["reset_max_s"] and result["five_goals_s"] > 0
 
 
 def test_gpu_check_runs_at_tiny_sizes_and_writes_a_loadable_checkpoint(tmp_path):
