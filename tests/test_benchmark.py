@@ -115,7 +115,7 @@ def test_targets_and_markdown_from_a_report():
         },
         "reuse": {},
         "env": {
-            "both_cameras": {"steps_per_s": 70.0, "reset_ms": 1.0},
+            "both_cameras": {"steps_per_s": 120.0, "reset_ms": 1.0},
             "static_camera": {"steps_per_s": 90.0, "reset_ms": 1.0},
             "state_only": {"steps_per_s": 300.0, "reset_ms": 1.0},
             "parallel_both_cameras": [{"n_envs": 1, "env_steps_per_s": 60.0}],
@@ -128,7 +128,7 @@ def test_targets_and_markdown_from_a_report():
     assert t["mdt_code_mdt: >=10x lower chunk latency than multi_task_dit (default)"]["reached"]
     assert not t["mdt_code_mdt: >=3x lower chunk latency than diffusion (default)"]["reached"]
     assert (
-        t["gym_calvin >= 60 steps/s, both cameras"]["reached"]
+        t["gym_calvin >= 100 steps/s, both cameras"]["reached"]
         and not t["gym_calvin >= 400 steps/s, state only"]["reached"]
     )
     assert "| state_only | 300.0 |" in markdown(report)

@@ -46,6 +46,11 @@ def compute_ratios(report: dict) -> dict:
     return ratios
 
 
+# Issue 16's env targets: both cameras on one core (about 8x CALVIN's own env on a CPU), state only.
+ENV_STEPS_PER_S_BOTH_CAMERAS = 100
+ENV_STEPS_PER_S_STATE_ONLY = 400
+
+
 def targets(report: dict) -> dict:
     """Each target with its measured value and whether it is reached."""
     inference, env = report["inference"], report.get("env", {})
@@ -63,9 +68,15 @@ def targets(report: dict) -> dict:
         out[f"{mdt}: chunk <= 2x single forward (encoding + 1 step)"] = {"value": value, "reached": value <= 2}
     if "both_cameras" in env:
         value = env["both_cameras"]["steps_per_s"]
-        out["gym_calvin >= 60 steps/s, both cameras"] = {"value": value, "reached": value >= 60}
+        out[f"gym_calvin >= {ENV_STEPS_PER_S_BOTH_CAMERAS} steps/s, both cameras"] = {
+            "value": value,
+            "reached": value >= ENV_STEPS_PER_S_BOTH_CAMERAS,
+        }
         value = env["state_only"]["steps_per_s"]
-        out["gym_calvin >= 400 steps/s, state only"] = {"value": value, "reached": value >= 400}
+        out[f"gym_calvin >= {ENV_STEPS_PER_S_STATE_ONLY} steps/s, state only"] = {
+            "value": value,
+            "reached": value >= ENV_STEPS_PER_S_STATE_ONLY,
+        }
     return out
 
 
