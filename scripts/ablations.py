@@ -283,7 +283,7 @@ def plot_rows(results: dict[str, dict], path: Path) -> None:
 
     rows = list(results)
     y = np.arange(len(rows))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 0.7 * len(rows) + 1.8), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 0.7 * len(rows) + 2.2), sharey=True, layout="constrained")
     for ax, key, scale, label in zip(
         axes,
         ("avg_len", "task_success"),
@@ -306,8 +306,7 @@ def plot_rows(results: dict[str, dict], path: Path) -> None:
         ax.set_xlabel(label)
     axes[0].set_yticks(y, rows)
     axes[0].invert_yaxis()
-    axes[1].legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
