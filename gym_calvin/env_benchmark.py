@@ -19,6 +19,7 @@ import numpy as np
 from gym_calvin.env import CalvinEnv
 from gym_calvin.goal_images import GoalRenderer, make_calvin_env
 from gym_calvin.protocol.chains import LONG_HORIZON
+from gym_calvin.protocol.results import DEFAULT_SEED
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.scene import SUBSTEPS
 from gym_calvin.sim.scene_obs import to_rgb_order
@@ -140,7 +141,7 @@ def measure_env_section(steps: int, state_steps: int, vector_steps: int) -> dict
     return result
 
 
-def measure_goal_resets(chains: int = 100, seed: int = 1000, scene: str = "D") -> dict:
+def measure_goal_resets(chains: int = 100, seed: int = DEFAULT_SEED, scene: str = "D") -> dict:
     """Image-goal evaluation's goal rendering on the chains of seeds seed, seed + 1, ... (lerobot-eval's
     chains from `--seed`): the env's reset, which renders the first subtask's goal, and, for the chain
     a policy finishes, all five goals (`GoalRenderer.render`, from the same start state), the most a

@@ -21,6 +21,7 @@ import os
 
 from gym_calvin.env import RENDERERS
 from gym_calvin.env_benchmark import measure_env, measure_goal_resets
+from gym_calvin.protocol.results import DEFAULT_SEED
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     parser.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU core")
     parser.add_argument("--renderers", nargs="+", choices=RENDERERS, default=["tiny"], help="camera renderers")
     parser.add_argument("--goal-chains", type=int, default=0, help="chains to time image-goal resets on")
-    parser.add_argument("--goal-seed", type=int, default=1000, help="lerobot-eval's --seed of those chains")
+    parser.add_argument("--goal-seed", type=int, default=DEFAULT_SEED, help="lerobot-eval's --seed of those chains")
     args = parser.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})

@@ -46,7 +46,7 @@ def compute_ratios(report: dict) -> dict:
     return ratios
 
 
-# Issue 16's env targets: both cameras on one core (about 8x CALVIN's own env on a CPU), state only.
+# The env's targets (BENCHMARKS.md, "Targets"): steps/s on one core with both cameras, and state only.
 ENV_STEPS_PER_S_BOTH_CAMERAS = 100
 ENV_STEPS_PER_S_STATE_ONLY = 400
 
