@@ -55,7 +55,7 @@ ROWS: dict[str, tuple[str, list[str], int]] = {
 PEER_ROW = "multi_task_dit"
 ALL_ROWS = (*ROWS, PEER_ROW)
 # Rows evaluated with our training paraphrases as well as CALVIN's sentences.
-TRAIN_LANGUAGE_ROWS = ("language_only", PEER_ROW)
+TRAIN_LANGUAGE_ROWS = ("language_only", "language_only_seed_1", PEER_ROW)
 # RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT
 # steps (2.98 against 5.04 steps/s side by side, one torch thread each).
 PEER_STEP_COST = 1.7
