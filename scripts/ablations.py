@@ -54,8 +54,10 @@ ROWS: dict[str, tuple[str, list[str], int]] = {
 }
 PEER_ROW = "multi_task_dit"
 ALL_ROWS = (*ROWS, PEER_ROW)
+# The default's two training seeds: the run-to-run noise the other rows are read against.
+DEFAULT_ROWS = ("language_only", "language_only_seed_1")
 # Rows evaluated with our training paraphrases as well as CALVIN's sentences.
-TRAIN_LANGUAGE_ROWS = ("language_only", "language_only_seed_1", PEER_ROW)
+TRAIN_LANGUAGE_ROWS = (*DEFAULT_ROWS, PEER_ROW)
 # RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT
 # steps (2.98 against 5.04 steps/s side by side, one torch thread each).
 PEER_STEP_COST = 1.7
@@ -291,7 +293,7 @@ def plot_rows(results: dict[str, dict], path: Path) -> None:
         ("average length (chains)", "single-task success (%)"),
         strict=True,
     ):
-        seeds = [results[r][key] * scale for r in ("language_only", "language_only_seed_1") if r in results]
+        seeds = [results[r][key] * scale for r in DEFAULT_ROWS if r in results]
         if len(seeds) == 2:
             ax.axvspan(min(seeds), max(seeds), color="0.85", label="the default's two seeds")
         ax.barh(y - 0.2, [results[r][key] * scale for r in rows], height=0.4, label="CALVIN's sentences")

@@ -67,16 +67,13 @@ def targets(report: dict) -> dict:
         value = reuse["chunk_over_single_forward"]
         out[f"{mdt}: chunk <= 2x single forward (encoding + 1 step)"] = {"value": value, "reached": value <= 2}
     if "both_cameras" in env:
-        value = env["both_cameras"]["steps_per_s"]
-        out[f"gym_calvin >= {ENV_STEPS_PER_S_BOTH_CAMERAS} steps/s, both cameras"] = {
-            "value": value,
-            "reached": value >= ENV_STEPS_PER_S_BOTH_CAMERAS,
-        }
-        value = env["state_only"]["steps_per_s"]
-        out[f"gym_calvin >= {ENV_STEPS_PER_S_STATE_ONLY} steps/s, state only"] = {
-            "value": value,
-            "reached": value >= ENV_STEPS_PER_S_STATE_ONLY,
-        }
+        for observation, minimum in (
+            ("both_cameras", ENV_STEPS_PER_S_BOTH_CAMERAS),
+            ("state_only", ENV_STEPS_PER_S_STATE_ONLY),
+        ):
+            value = env[observation]["steps_per_s"]
+            label = observation.replace("_", " ")
+            out[f"gym_calvin >= {minimum} steps/s, {label}"] = {"value": value, "reached": value >= minimum}
     return out
 
 
