@@ -34,6 +34,8 @@ from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
+from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, resolve_checkout_path
+from gym_calvin.sim.calvin_scene import CalvinPanda, load_calvin_tabletop
 from gym_calvin.sim.camera import FixedCamera, camera_image
 from gym_calvin.sim.orientation import euler_from_rotvec
 from gym_calvin.sim.robot import PandaRobot
@@ -77,10 +79,33 @@ def _check_choice(name: str, value: str, choices) -> None:
         raise ValueError(f"Unknown {name} {value!r}; valid values: {', '.join(choices)}")
 
 
-def load_world(client: PhysicsClient, scene: str) -> tuple[PandaRobot, TabletopScene]:
-    """The robot and one scene's tabletop, loaded into an empty client."""
-    robot = PandaRobot(client)
-    return robot, TabletopScene(client, scene, robot.uid)
+def load_world(
+    client: PhysicsClient, scene: str, checkout: CalvinCheckout | None = None
+) -> tuple[PandaRobot, TabletopScene]:
+    """The robot and one scene's tabletop, loaded into an empty client: our procedural ones, or
+    CALVIN's own from a calvin_env checkout."""
+    if checkout is None:
+        robot = PandaRobot(client)
+        return robot, TabletopScene(client, scene, robot.uid)
+    robot = CalvinPanda(client, checkout.robot(scene))
+    return robot, TabletopScene(client, scene, robot.uid, load_calvin_tabletop(client, checkout, scene))
+
+
+def camera_settings(checkout: CalvinCheckout | None) -> tuple[dict, dict]:
+    """The static and gripper cameras: calvin_env's, as we store them or as a checkout holds them."""
+    if checkout is None:
+        return STATIC_CAMERA, GRIPPER_CAMERA
+    cameras = []
+    for name in ("static", "gripper"):
+        config = checkout.camera(name)
+        if config.width != config.height:
+            size = f"{config.width}x{config.height}"
+            raise CheckoutError(f"the {name} camera of {checkout.root} must be square, got {size}")
+        camera = {"size": config.width, "fov": config.fov, "near": config.near, "far": config.far}
+        if name == "static":
+            camera.update(eye=config.eye, target=config.target, up=config.up)
+        cameras.append(camera)
+    return cameras[0], cameras[1]
 
 
 class CalvinEnv(gym.Env):
@@ -98,6 +123,9 @@ class CalvinEnv(gym.Env):
     goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence) or
     "train_language" (our first training paraphrase of the task instead: a policy that does better
     with it fails on language generalisation rather than control).
+    calvin_env_path: a calvin_env checkout to build CALVIN's own scene, robot and cameras from
+    (`gym_calvin.sim.calvin_checkout`; $CALVIN_ENV_PATH when not given); None and no variable:
+    our procedural scene.
 
     One class, as Gymnasium's own envs are (spaces, seeding, reset, step, rendering and the chain's
     bookkeeping in one place), so it is longer than our other classes; the simulation is `sim/`.
@@ -115,6 +143,7 @@ class CalvinEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         goal_type: str = "language",
         render_size: int = STATIC_CAMERA["size"],
+        calvin_env_path: str | None = None,
     ):
         _check_choice("scene", scene, SCENES)
         _check_choice("task", task, (LONG_HORIZON, FREE_PLAY, *TASK_NAMES))
@@ -133,26 +162,31 @@ class CalvinEnv(gym.Env):
         self.action_mode = action_mode
         self.render_mode = render_mode
         self.goal_type = goal_type
+        root = resolve_checkout_path(calvin_env_path)
+        self.checkout = None if root is None else CalvinCheckout(root)
+        self.calvin_env_path = None if root is None else str(root)
+        static, gripper = camera_settings(self.checkout)
+        self._camera_sizes = {"static": static["size"], "gripper": gripper["size"]}
 
         self._p = PhysicsClient()
         self.renderer = renderer
         self._renderer = self._start_renderer(renderer)
-        self._static_view = self._p.computeViewMatrix(
-            STATIC_CAMERA["eye"], STATIC_CAMERA["target"], STATIC_CAMERA["up"]
-        )
-        self._static_projection = self._p.computeProjectionMatrixFOV(
-            STATIC_CAMERA["fov"], 1.0, STATIC_CAMERA["near"], STATIC_CAMERA["far"]
-        )
+        self._static_view = self._p.computeViewMatrix(static["eye"], static["target"], static["up"])
+        self._static_projection = self._p.computeProjectionMatrixFOV(static["fov"], 1.0, static["near"], static["far"])
+        checkout = self.checkout
         self._static_camera = FixedCamera(
             self._p,
             self._renderer,
             self._static_view,
             self._static_projection,
-            load_world=lambda client: load_world(client, scene)[1].fixed_links(),
+            load_world=lambda client: load_world(client, scene, checkout)[1].fixed_links(),
         )
+        if checkout is not None:
+            # CALVIN's textured meshes are rendered in full: the layered image is checked on ours.
+            self._static_camera.layered = False
         self._build_world()
         self._gripper_projection = self._p.computeProjectionMatrixFOV(
-            GRIPPER_CAMERA["fov"], 1.0, GRIPPER_CAMERA["near"], GRIPPER_CAMERA["far"]
+            gripper["fov"], 1.0, gripper["near"], gripper["far"]
         )
 
         if action_mode == "relative":
@@ -166,7 +200,7 @@ class CalvinEnv(gym.Env):
         cameras = {"pixels_agent_pos": ("static", "gripper"), "pixels_static": ("static",), "state": ()}[obs_type]
         self._cameras = cameras
         if cameras:
-            sizes = {"static": STATIC_CAMERA["size"], "gripper": GRIPPER_CAMERA["size"]}
+            sizes = self._camera_sizes
             observation["pixels"] = spaces.Dict(
                 {c: spaces.Box(0, 255, shape=(sizes[c], sizes[c], 3), dtype=np.uint8) for c in cameras}
             )
@@ -194,11 +228,11 @@ class CalvinEnv(gym.Env):
         return pybullet.ER_BULLET_HARDWARE_OPENGL
 
     def render_static(self) -> np.ndarray:
-        return self._static_camera.image(STATIC_CAMERA["size"])
+        return self._static_camera.image(self._camera_sizes["static"])
 
     def render_gripper(self) -> np.ndarray:
         view = self._robot.gripper_camera_view()
-        return camera_image(self._p, self._renderer, GRIPPER_CAMERA["size"], view, self._gripper_projection)[0]
+        return camera_image(self._p, self._renderer, self._camera_sizes["gripper"], view, self._gripper_projection)[0]
 
     def render(self) -> np.ndarray:
         """The static camera's RGB image at render_size (200, its observation size, by default): the
@@ -315,7 +349,10 @@ class CalvinEnv(gym.Env):
         self._world_used = True
         self._scene.set_scene_obs(scene_obs)
         self._reset_robot(options.get("robot_obs"), None if symbolic is None or "scene_obs" in options else symbolic)
-        self._p.performCollisionDetection()
+        if self.checkout is not None:
+            self._p.stepSimulation()  # calvin_env's reset ends with one physics step
+        else:
+            self._p.performCollisionDetection()
 
         self._completed = 0
         self._subtask_steps = 0
@@ -330,7 +367,7 @@ class CalvinEnv(gym.Env):
         warm-start impulses across teleports and even across restoreState, and drops stale pairs a
         few at a time, so an episode's physics would otherwise depend on the episodes before it.
         """
-        self._robot, self._scene = load_world(self._p, self.scene)
+        self._robot, self._scene = load_world(self._p, self.scene, self.checkout)
         self._static_camera.fix_links(self._scene.fixed_links())
         self._world_used = False
 

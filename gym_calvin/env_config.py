@@ -100,6 +100,8 @@ class CalvinEnvConfig(EnvConfig):
     # Pixels of the videos' frames (the static camera seen from its pose); smaller is cheaper.
     render_size: int = STATIC_CAMERA["size"]
     joined_state: bool = False  # environment_state appended to agent_pos (observation.state)
+    # A calvin_env checkout to build CALVIN's own scenes from (else $CALVIN_ENV_PATH, else ours).
+    calvin_env_path: str | None = None
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -162,6 +164,7 @@ class CalvinEnvConfig(EnvConfig):
             "render_size": self.render_size,
             "max_episode_steps": self.episode_length,
             "goal_type": self.goal_type,
+            "calvin_env_path": self.calvin_env_path,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

@@ -147,6 +147,30 @@ def _scene_state(scene_obs: np.ndarray, scene: str, initial_state: dict) -> Scen
     )
 
 
+def test_every_chain_starts_where_calvins_rule_puts_its_blocks():
+    """CALVIN's rule, written from its description: shuffle the two table slots, then red on the
+    table takes the first, blue the second if red is on the table and else the first, pink on the
+    table always the second; cabinet blocks take their side's slot; then the red, blue, pink yaws."""
+    slots = block_slots("D")
+    pink_alone_on_table = 0
+    for index, (state, _) in enumerate(get_sequences()):
+        rng = calvin_state_rng(state)
+        table = rng.permutation(slots["table"])
+        yaws = [rng.uniform(*BLOCK_YAW_RANGE) for _ in BLOCK_COLORS]
+        red_on_table = state["red_block"] == "table"
+        expected_table = {"red": table[0], "blue": table[1] if red_on_table else table[0], "pink": table[1]}
+        obs = initial_scene_obs(state, "D", calvin_state_rng(state))
+        for i, color in enumerate(BLOCK_COLORS):  # scene D lists the blocks as red, blue, pink
+            place = state[f"{color}_block"]
+            want = expected_table[color] if place == "table" else slots[place]
+            np.testing.assert_array_equal(obs[6 + 6 * i : 9 + 6 * i], want, err_msg=f"chain {index}, {color}")
+            assert obs[11 + 6 * i] == yaws[i], f"chain {index}, {color} yaw"
+        places = [state[f"{c}_block"] for c in BLOCK_COLORS]
+        pink_alone_on_table += places[2] == "table" and places.count("table") == 1
+    # Where pink is the only block on the table, it takes the second slot, not the first.
+    assert pink_alone_on_table == 166
+
+
 def test_start_states_are_seeded_as_calvin_seeds_them():
     assert fnv1_32(b"hello world") == 2805756500  # pyhash's documented fnv1_32 value
     state, _ = get_sequences()[0]
@@ -187,9 +211,11 @@ def test_initial_scene_obs_puts_blocks_in_their_slots_in_scene_order(scene):
 
 def test_scene_d_slots_are_calvins_and_block_orders_differ_per_scene():
     slots = block_slots("D")
-    assert np.allclose(slots["table"], [(0.05, -0.12, 0.46), (0.23, -0.12, 0.46)])
-    assert np.allclose(slots["slider_left"], (-0.2409, 0.0924, 0.461))
-    assert np.allclose(slots["slider_right"], (0.0703, 0.0924, 0.461))
+    # calvin_agent's evaluation utils, to the digits it gives them.
+    table = [(0.0500000896, -0.120000177, 0.459990009), (0.229995412, -0.11999514, 0.45999001)]
+    assert np.allclose(slots["table"], table)
+    assert np.allclose(slots["slider_left"], (-0.240851662, 0.0924044687, 0.460990009))
+    assert np.allclose(slots["slider_right"], (0.070341633, 0.0924044687, 0.460990009))
     assert block_order("A") == ("pink", "blue", "red") and block_order("C") == ("blue", "red", "pink")
     assert block_order("B") == block_order("D") == ("red", "blue", "pink")
     # In B and C the cabinet sides lie further right, and each slot stays on its own side.

@@ -31,12 +31,16 @@ def scene(**changes) -> SceneState:
 
 
 def with_block(state: SceneState, color: str, **changes) -> SceneState:
-    """`state` with some fields of one block replaced (contacts as names, vectors as lists)."""
+    """`state` with some fields of one block replaced (contacts as names, vectors as lists); the
+    robot's contacts follow: the blocks that touch it, and the non-block bodies it touched before."""
     new = replace(
         state.blocks[color],
         **{k: frozenset(v) if k == "contacts" else np.asarray(v, float) for k, v in changes.items()},
     )
-    return replace(state, blocks={**state.blocks, color: new})
+    blocks = {**state.blocks, color: new}
+    touched = {f"{c}_block" for c, b in blocks.items() if ROBOT in b.contacts}
+    others = {body for body in state.robot_contacts if not body.endswith("_block")}
+    return replace(state, blocks=blocks, robot_contacts=frozenset(touched | others))
 
 
 def done_tasks(start: SceneState, now: SceneState) -> set[str]:
@@ -153,6 +157,9 @@ def test_place_fires_when_the_held_block_is_released_on_target(color, task, part
     other = next(c for c in BLOCK_COLORS if c != color)
     two_touched = with_block(start, other, contacts=[ROBOT, DESK])
     assert not is_task_done(task, two_touched, with_block(two_touched, color, contacts=[part]))
+    # As in CALVIN, the robot touches exactly one body: a hand that also brushes the desk holds nothing.
+    on_desk = replace(start, robot_contacts=start.robot_contacts | {DESK})
+    assert not is_task_done(task, on_desk, with_block(on_desk, color, contacts=[part]))
 
 
 @pytest.mark.parametrize("color", BLOCK_COLORS)
@@ -180,6 +187,7 @@ def test_stack_fires_on_a_block_resting_on_blocks_only():
     stacked = with_block(stacked, "blue", contacts=[DESK, "red_block"])
     assert done_tasks(start, stacked) == {"stack_block"}
     assert not is_task_done("stack_block", start, with_block(stacked, "red", lin_vel=[0, 0, -1.5]))  # still falling
+    assert not is_task_done("stack_block", start, with_block(stacked, "red", ang_vel=[0, 1.2, 0]))  # still tipping
     assert not is_task_done("stack_block", start, with_block(stacked, "red", contacts=["blue_block", DESK]))
     assert not is_task_done("stack_block", with_block(start, "red", contacts=[ROBOT, "blue_block"]), stacked)
 
@@ -191,6 +199,7 @@ def test_unstack_fires_when_the_top_block_leaves_the_stack():
     assert done_tasks(start, apart) == {"unstack_block"}
     assert not is_task_done("unstack_block", start, with_block(apart, "red", contacts=[ROBOT, "blue_block"]))
     assert not is_task_done("unstack_block", with_block(start, "red", lin_vel=[0, 0, 1.2]), apart)  # was moving
+    assert not is_task_done("unstack_block", with_block(start, "red", ang_vel=[-1.1, 0, 0]), apart)  # was turning
     # A top block the robot already holds at the start is not resting on blocks only.
     assert not is_task_done("unstack_block", with_block(start, "red", contacts=["blue_block", ROBOT]), apart)
 

@@ -27,8 +27,11 @@ from gym_calvin.sim.state import BLOCK_COLORS, BUTTON, DESK, DRAWER, FLOOR, ROBO
 # the slider's "left" is the door joint's upper limit, an open drawer its upper limit, a bulb that
 # is on the switch at its upper limit; the start slots of the blocks and their yaw range.
 BLOCK_YAW_RANGE = (np.pi / 2 - np.pi / 8, np.pi / 2 + np.pi / 8)
-D_TABLE_SLOTS = ((0.05, -0.12, 0.46), (0.23, -0.12, 0.46))
-D_CABINET_SLOTS = {"slider_left": (-0.2409, 0.0924, 0.461), "slider_right": (0.0703, 0.0924, 0.461)}
+D_TABLE_SLOTS = ((5.00000896e-02, -1.20000177e-01, 4.59990009e-01), (2.29995412e-01, -1.19995140e-01, 4.59990010e-01))
+D_CABINET_SLOTS = {
+    "slider_left": (-2.40851662e-01, 9.24044687e-02, 4.60990009e-01),
+    "slider_right": (7.03416330e-02, 9.24044687e-02, 4.60990009e-01),
+}
 # The robot's neutral tool-centre point and yaw (calvin utils.py robot_obs). A grasped block sits
 # there with the tool's yaw, so that the fingers close across its 4 cm side.
 NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
@@ -97,11 +100,25 @@ def _check_placeable(state: dict) -> None:
         raise ValueError(f"symbolic state {state} has an impossible grasp or stack")
 
 
+TABLE_PLACES = ("table", "stacked_bottom")  # the places that take a table slot
+
+
+def table_slot_index(initial_state: dict, color: str) -> int:
+    """Which of the two shuffled table slots a block on the table takes, by CALVIN's rule: red the
+    first; blue the second if red is on the table too, else the first; pink always the second."""
+    if color == "red":
+        return 0
+    if color == "blue":
+        return int(initial_state["red_block"] in TABLE_PLACES)
+    return 1
+
+
 def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator | np.random.RandomState) -> np.ndarray:
     """CALVIN's physical start state (24,) for a symbolic state, blocks in `block_order(scene)`.
 
-    Joints and lights as in CALVIN's evaluation; table blocks take the two table slots in random
-    order, cabinet blocks the slot of their side; every block gets a yaw uniform in
+    Joints and lights as in CALVIN's evaluation; the two table slots are shuffled, then a table
+    block takes one by CALVIN's rule (`table_slot_index`), a cabinet block the slot of its side;
+    every block gets a yaw uniform in
     [pi/2 - pi/8, pi/2 + pi/8]. Beyond CALVIN's 192 initial states: a "drawer" block lies in the
     middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
     slot), a "grasped" block at the neutral tool-centre point with the tool's yaw. With
@@ -112,13 +129,13 @@ def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator 
     _check_placeable(initial_state)
     slots = block_slots(scene)
     drawer_joint = DRAWER_UPPER if initial_state["drawer"] == "open" else 0.0
-    table_slots = iter(rng.permutation(slots["table"]))
+    table_slots = rng.permutation(slots["table"])
     yaws = {color: rng.uniform(*BLOCK_YAW_RANGE) for color in BLOCK_COLORS}
     positions: dict[str, np.ndarray] = {}
     for color in BLOCK_COLORS:
         place = initial_state[f"{color}_block"]
-        if place in ("table", "stacked_bottom"):
-            positions[color] = next(table_slots)
+        if place in TABLE_PLACES:
+            positions[color] = table_slots[table_slot_index(initial_state, color)]
         elif place in ("slider_left", "slider_right"):
             positions[color] = slots[place]
         elif place == "drawer":

@@ -4,18 +4,14 @@ A task is done when the scene changed in a defining way between the start of the
 Every oracle is a pure function of two `SceneState` snapshots; the thresholds are CALVIN's
 (mees/calvin_env `conf/tasks/new_playtable_tasks.yaml` and `calvin_env/envs/tasks.py`).
 
-Three differences from CALVIN follow from what a `SceneState` holds:
-- CALVIN's `place_*` reads the robot's own contact list ("the robot touches exactly one body");
-  here the robot's contacts are the blocks whose contacts include "robot", so a robot that holds a
-  block while also touching the desk still counts as holding exactly one block.
-- CALVIN's `stack_block`/`unstack_block` also bound the angular velocity; a `SceneState` carries
-  only the linear one.
-- Contacts: CALVIN reads the solver's contact points of the last physics step; a `SceneState`'s
-  are the parts within 1 mm by a geometric query (`TabletopScene.touching`). After a reset, whose
-  world is freshly built, the solver has contact points only from the second physics step on, so
-  the start snapshot could not be taken from them. Tasks whose end is a release (place, stack,
-  unstack, lift from the slider) can succeed a few steps later here than in CALVIN; within CALVIN's
-  360 steps per subtask that changes a success only where it comes in the last few steps.
+`SceneState` carries what CALVIN's Tasks read: block poses, linear and angular velocities, each
+block's contacts and the bodies the robot touches. One difference remains in how contacts are
+found: CALVIN reads the solver's contact points of the last physics step; a `SceneState`'s are the
+parts within 1 mm by a geometric query (`TabletopScene.touching`). After a reset, whose world is
+freshly built, the solver has contact points only from the second physics step on, so the start
+snapshot could not be taken from them. Tasks whose end is a release (place, stack, unstack, lift
+from the slider) can succeed a few steps later here than in CALVIN; within CALVIN's 360 steps per
+subtask that changes a success only where it comes in the last few steps.
 """
 
 from __future__ import annotations
@@ -39,7 +35,7 @@ PUSH_MIN_DX = 0.1  # push_object x_direction, m
 SLIDER_MIN_MOVE = 0.15  # move_door_rel base__slide, m
 DRAWER_MIN_MOVE = 0.12  # move_door_rel base__drawer, m
 LIFT_MIN_DZ = {"table": 0.05, "slider": 0.03, "drawer": 0.05}  # lift_object z_direction, m
-STACK_MAX_VEL = 1.0  # stack_objects / unstack_objects max_vel, m/s
+STACK_MAX_VEL = 1.0  # stack_objects / unstack_objects max_vel, for m/s and rad/s alike
 
 # Which contact part a block rests on for lift_{color}_block_{surface}.
 LIFT_SURFACES = {"table": DESK, "slider": SHELF, "drawer": DRAWER}
@@ -123,12 +119,15 @@ def lift_block(start: SceneState, now: SceneState, *, color: str, surface: str) 
 
 
 def held_block(state: SceneState) -> str | None:
-    """The colour of the one block that touches the robot and nothing else, if there is exactly one
-    block the robot touches."""
-    touched = [color for color, block in state.blocks.items() if ROBOT in block.contacts]
-    if len(touched) != 1 or state.blocks[touched[0]].contacts != {ROBOT}:
+    """The colour of the block the robot holds up alone: the robot touches that one body and
+    nothing else (not the desk either), and the block touches only the robot."""
+    if len(state.robot_contacts) != 1:
         return None
-    return touched[0]
+    (body,) = state.robot_contacts
+    color = body.removesuffix("_block")
+    if color not in state.blocks or state.blocks[color].contacts != {ROBOT}:
+        return None
+    return color
 
 
 def place_block(start: SceneState, now: SceneState, *, surface: str) -> bool:
@@ -151,6 +150,11 @@ def push_into_drawer(start: SceneState, now: SceneState) -> bool:
     return False
 
 
+def _at_rest(block) -> bool:
+    """Every component of the linear (m/s) and angular (rad/s) velocity below STACK_MAX_VEL."""
+    return bool(np.all(np.abs(block.lin_vel) < STACK_MAX_VEL) and np.all(np.abs(block.ang_vel) < STACK_MAX_VEL))
+
+
 def stack_block(start: SceneState, now: SceneState) -> bool:
     """Some block that touched no block at the start now rests on blocks only, nearly at rest."""
     blocks = set(BLOCK_PARTS)
@@ -160,7 +164,7 @@ def stack_block(start: SceneState, now: SceneState) -> bool:
             not start.blocks[color].contacts & blocks
             and block_now.contacts & blocks
             and block_now.contacts <= blocks
-            and np.all(np.abs(block_now.lin_vel) < STACK_MAX_VEL)
+            and _at_rest(block_now)
         ):
             return True
     return False
@@ -175,7 +179,7 @@ def unstack_block(start: SceneState, now: SceneState) -> bool:
             block_start.contacts & blocks
             and block_start.contacts <= blocks
             and not now.blocks[color].contacts & blocks
-            and np.all(np.abs(block_start.lin_vel) < STACK_MAX_VEL)
+            and _at_rest(block_start)
         ):
             return True
     return False

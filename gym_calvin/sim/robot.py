@@ -65,11 +65,16 @@ def wrap_to_pi(angles: np.ndarray) -> np.ndarray:
 class PandaRobot:
     """The arm in one PyBullet client, driven towards a tool-centre-point target pose."""
 
+    # Gripper motors: (open, close) force, and the fingers' speed limit (None: PyBullet's default).
+    gripper_forces = (GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE)
+    gripper_max_velocity: float | None = None
+
     def __init__(self, client):
         self._p = client
-        self.uid = client.loadURDF(write_urdf(panda_urdf_text()), ROBOT_BASE, useFixedBase=True)
+        self.uid = self._load_body()
         joints = {client.getJointInfo(self.uid, i)[1].decode(): i for i in range(client.getNumJoints(self.uid))}
         links = {client.getJointInfo(self.uid, i)[12].decode(): i for i in range(client.getNumJoints(self.uid))}
+        self._links = links
         self.arm_joints = tuple(joints[name] for name in ARM_JOINT_NAMES)
         self.finger_joints = tuple(joints[name] for name in FINGER_JOINT_NAMES)
         self.hand_link = links[HAND_LINK_NAME]
@@ -81,18 +86,25 @@ class PandaRobot:
         ]
         if tuple(movable) != self.arm_joints + self.finger_joints:
             raise RuntimeError(f"Unexpected movable joints in the Panda URDF: {movable}")
-        info = [client.getJointInfo(self.uid, i) for i in movable]
-        self._lower = [j[8] for j in info]
-        self._upper = [j[9] for j in info]
-        self._ranges = [hi - lo for lo, hi in zip(self._lower, self._upper, strict=True)]
-        self._rest = list(NEUTRAL_JOINTS) + [FINGER_OPEN, FINGER_OPEN]
-        self._arm_lower = np.array(self._lower[:7])
-        self._arm_upper = np.array(self._upper[:7])
+        self._configure_limits([client.getJointInfo(self.uid, i) for i in movable])
         self._camera_orn = client.getQuaternionFromEuler(GRIPPER_CAMERA_RPY)
         self.target_pos = np.zeros(3)
         self.target_euler = np.zeros(3)
         self.gripper_action = 1
         self.reset()
+
+    def _load_body(self) -> int:
+        return self._p.loadURDF(write_urdf(panda_urdf_text()), ROBOT_BASE, useFixedBase=True)
+
+    def _configure_limits(self, movable_info: list) -> None:
+        """The IK's null-space bounds and rest pose (arm, then fingers) and the arm's clip limits:
+        the URDF's limits."""
+        self._lower = [j[8] for j in movable_info]
+        self._upper = [j[9] for j in movable_info]
+        self._ranges = [hi - lo for lo, hi in zip(self._lower, self._upper, strict=True)]
+        self._rest = list(NEUTRAL_JOINTS) + [FINGER_OPEN, FINGER_OPEN]
+        self._arm_lower = np.array(self._lower[:7])
+        self._arm_upper = np.array(self._upper[:7])
 
     @property
     def arm_joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
@@ -136,22 +148,24 @@ class PandaRobot:
 
     def _drive(self, gripper: float):
         orn = self._p.getQuaternionFromEuler(self.target_euler.tolist())
-        hand_pos, _ = self._p.multiplyTransforms(
-            self.target_pos.tolist(), orn, [-v for v in TCP_OFFSET], (0.0, 0.0, 0.0, 1.0)
-        )
+        self._command_joints(self._solve_ik(self.target_pos.tolist(), orn))
+        self.gripper_action = 1 if gripper > 0 else -1
+        self._command_gripper()
+
+    def _solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
+        """Arm joints (7) that put the tool-centre point at the pose, clipped to the joint limits."""
+        hand_pos, _ = self._p.multiplyTransforms(tcp_pos, tcp_orn, [-v for v in TCP_OFFSET], (0.0, 0.0, 0.0, 1.0))
         solution = self._p.calculateInverseKinematics(
             self.uid,
             self.hand_link,
             hand_pos,
-            orn,
+            tcp_orn,
             lowerLimits=self._lower,
             upperLimits=self._upper,
             jointRanges=self._ranges,
             restPoses=self._rest,
         )
-        self._command_joints(np.clip(solution[:7], self._arm_lower, self._arm_upper))
-        self.gripper_action = 1 if gripper > 0 else -1
-        self._command_gripper()
+        return np.clip(solution[:7], self._arm_lower, self._arm_upper)
 
     def _command_joints(self, arm_joints: np.ndarray):
         for joint, q in zip(self.arm_joints, arm_joints.tolist(), strict=True):
@@ -166,14 +180,15 @@ class PandaRobot:
 
     def _command_gripper(self):
         opening = FINGER_OPEN if self.gripper_action > 0 else 0.0
-        force = GRIPPER_OPEN_FORCE if self.gripper_action > 0 else GRIPPER_CLOSE_FORCE
-        self._p.setJointMotorControlArray(
-            self.uid,
-            self.finger_joints,
-            pybullet.POSITION_CONTROL,
-            targetPositions=[opening, opening],
-            forces=[force, force],
-        )
+        force = self.gripper_forces[0] if self.gripper_action > 0 else self.gripper_forces[1]
+        self._command_fingers(opening, force)
+
+    def _command_fingers(self, opening: float, force: float):
+        speed = {} if self.gripper_max_velocity is None else {"maxVelocity": self.gripper_max_velocity}
+        for joint in self.finger_joints:
+            self._p.setJointMotorControl2(
+                self.uid, joint, pybullet.POSITION_CONTROL, targetPosition=opening, force=force, **speed
+            )
 
     def robot_obs(self) -> np.ndarray:
         """CALVIN's robot_obs (15): tool xyz, tool Euler, gripper opening, 7 joints, gripper action."""
@@ -184,10 +199,13 @@ class PandaRobot:
             [*pos, *self._p.getEulerFromQuaternion(orn), q[7] + q[8], *q[:7], self.gripper_action], dtype=np.float64
         )
 
+    def _camera_pose(self):
+        hand_pos, hand_orn = self._hand_pose()
+        return self._p.multiplyTransforms(hand_pos, hand_orn, GRIPPER_CAMERA_OFFSET, self._camera_orn)
+
     def gripper_camera_view(self) -> list[float]:
         """View matrix of the hand camera: it looks along its link's y axis with up = -z."""
-        hand_pos, hand_orn = self._hand_pose()
-        eye, orn = self._p.multiplyTransforms(hand_pos, hand_orn, GRIPPER_CAMERA_OFFSET, self._camera_orn)
+        eye, orn = self._camera_pose()
         m = self._p.getMatrixFromQuaternion(orn)  # row-major 3x3
         target = (eye[0] + m[1], eye[1] + m[4], eye[2] + m[7])
         return self._p.computeViewMatrix(eye, target, (-m[2], -m[5], -m[8]))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet
@@ -37,19 +38,15 @@ GRAVITY = -9.8
 # calvin_env scene: slide, drawer and switch are held by velocity control (acts as friction),
 # the button by position control towards 0 (springs back), all with this force.
 JOINT_MOTOR_FORCE = 4.0
-LED_PRESS_THRESHOLD = 0.01  # a rising edge of the button joint past this toggles the LED
-BULB_SWITCH_THRESHOLD = 0.044  # the bulb is on while the switch joint is above this
-LED_ON_RGBA = (0.0, 1.0, 0.0, 1.0)
-BULB_ON_RGBA = (1.0, 1.0, 0.0, 1.0)
 BLOCK_LATERAL_FRICTION = 0.7
 BLOCK_SPINNING_FRICTION = 0.001
 PARKING_HEIGHT = 5.0  # m, where blocks wait until a reset places them (our design)
 
 JOINT_PARTS = (SLIDE_DOOR, DRAWER, BUTTON, SWITCH)  # order of the joints in scene_obs
+LIGHTS = ("led", "lightbulb")
 
-# Which desk link counts as which contact part (state.py names).
+# Which link of the procedural desk counts as which contact part (state.py names).
 _LINK_PARTS = {
-    "base": DESK,
     SHELF: SHELF,
     DRAWER: DRAWER,
     SLIDE_DOOR: SLIDE_DOOR,
@@ -58,6 +55,8 @@ _LINK_PARTS = {
     assets.LED_LINK: DESK,
     assets.BULB_LINK: DESK,
 }
+# calvin_env's button toggles the LED and its switch lights the bulb in these colours.
+LIGHT_ON_RGBA = {"led": (0.0, 1.0, 0.0, 1.0), "lightbulb": (1.0, 1.0, 0.0, 1.0)}
 
 
 CONTACT_DISTANCE = 1e-3  # m: closer than this counts as touching
@@ -86,10 +85,60 @@ class PhysicsClient:
         self._disconnect()
 
 
-class TabletopScene:
-    """Desk, ground and blocks of one CALVIN scene, plus the button/LED and switch/bulb logic."""
+@dataclass(frozen=True)
+class TabletopBodies:
+    """The loaded bodies of one tabletop and which of their joints and links play which part."""
 
-    def __init__(self, client, scene: str, robot_uid: int):
+    desk: int
+    ground: int
+    blocks: dict[str, int]  # colour -> body, in the scene's scene_obs order
+    joints: tuple[int, int, int, int]  # desk joints of JOINT_PARTS
+    link_parts: dict[int, str]  # desk link (-1: its base) -> contact part
+    lights: dict[str, int]  # "led" / "lightbulb" -> desk link
+    light_on_rgba: dict[str, tuple[float, float, float, float]]
+
+
+def links_by_name(client, body: int) -> dict[str, int]:
+    """A body's links by name (a joint's child link has the joint's index)."""
+    return {client.getJointInfo(body, i)[12].decode(): i for i in range(client.getNumJoints(body))}
+
+
+def joints_by_name(client, body: int) -> dict[str, int]:
+    return {client.getJointInfo(body, i)[1].decode(): i for i in range(client.getNumJoints(body))}
+
+
+def load_procedural_tabletop(client, scene: str) -> TabletopBodies:
+    """Our procedural ground, desk and blocks of `scene` (`gym_calvin.sim.assets`)."""
+    ground = client.loadURDF(write_urdf(urdf_text("ground", assets.ground_boxes(ROBOT_BASE))), useFixedBase=True)
+    base, parts = assets.desk_parts(assets.get_layout(scene))
+    desk = client.loadURDF(write_urdf(urdf_text("desk", base, parts)), useFixedBase=True)
+    links = links_by_name(client, desk)
+    blocks = {}
+    for color in BLOCK_COLORS:
+        box = assets.block_box(scene, color)
+        uid = client.loadURDF(
+            write_urdf(urdf_text(f"{color}_block", (box,), base_mass=assets.BLOCK_MASS)),
+            basePosition=(0.0, 0.0, PARKING_HEIGHT + len(blocks)),
+        )
+        client.changeDynamics(uid, -1, lateralFriction=BLOCK_LATERAL_FRICTION, spinningFriction=BLOCK_SPINNING_FRICTION)
+        blocks[color] = uid
+    return TabletopBodies(
+        desk=desk,
+        ground=ground,
+        blocks={color: blocks[color] for color in assets.block_order(scene)},
+        joints=tuple(links[part] for part in JOINT_PARTS),
+        link_parts={-1: DESK, **{links[name]: part for name, part in _LINK_PARTS.items()}},
+        lights={"led": links[assets.LED_LINK], "lightbulb": links[assets.BULB_LINK]},
+        light_on_rgba=LIGHT_ON_RGBA,
+    )
+
+
+class TabletopScene:
+    """Desk, ground and blocks of one CALVIN scene, plus the button/LED and switch/bulb logic.
+
+    `bodies` are our procedural ones by default, or CALVIN's (`gym_calvin.sim.calvin_scene`)."""
+
+    def __init__(self, client, scene: str, robot_uid: int, bodies: TabletopBodies | None = None):
         self._p = client
         self.scene = scene
         self.layout = assets.get_layout(scene)
@@ -98,43 +147,35 @@ class TabletopScene:
         # As calvin_env's play_table_env: the solver takes contact pairs in a fixed order, so a
         # reset's outcome does not depend on what the previous episode did.
         client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
-
-        self.ground_uid = client.loadURDF(
-            write_urdf(urdf_text("ground", assets.ground_boxes(ROBOT_BASE))), useFixedBase=True
-        )
-        base, parts = assets.desk_parts(self.layout)
-        self.desk_uid = client.loadURDF(write_urdf(urdf_text("desk", base, parts)), useFixedBase=True)
-        links = {
-            client.getJointInfo(self.desk_uid, i)[12].decode(): i for i in range(client.getNumJoints(self.desk_uid))
-        }
-        self.joint_indices = {name: links[name] for name in JOINT_PARTS}  # part -> desk joint index
-        self._joint_index = tuple(self.joint_indices.values())
-        self._led_link = links[assets.LED_LINK]
-        self._bulb_link = links[assets.BULB_LINK]
+        bodies = load_procedural_tabletop(client, scene) if bodies is None else bodies
+        self.bodies = bodies
+        self.ground_uid = bodies.ground
+        self.desk_uid = bodies.desk
+        self.joint_indices = dict(zip(JOINT_PARTS, bodies.joints, strict=True))  # part -> desk joint index
+        self._joint_index = bodies.joints
         for part in (SLIDE_DOOR, DRAWER, SWITCH):
             client.setJointMotorControl2(
-                self.desk_uid, links[part], pybullet.VELOCITY_CONTROL, targetVelocity=0.0, force=JOINT_MOTOR_FORCE
+                self.desk_uid,
+                self.joint_indices[part],
+                pybullet.VELOCITY_CONTROL,
+                targetVelocity=0.0,
+                force=JOINT_MOTOR_FORCE,
             )
         client.setJointMotorControl2(
-            self.desk_uid, links[BUTTON], pybullet.POSITION_CONTROL, targetPosition=0.0, force=JOINT_MOTOR_FORCE
+            self.desk_uid,
+            self.joint_indices[BUTTON],
+            pybullet.POSITION_CONTROL,
+            targetPosition=0.0,
+            force=JOINT_MOTOR_FORCE,
         )
+        # As calvin_env's button and switch: they act past the middle of their joint range.
+        lower, upper = (np.array([client.getJointInfo(self.desk_uid, j)[k] for j in bodies.joints[2:]]) for k in (8, 9))
+        self._press_threshold, self._switch_threshold = (lower + upper) / 2
 
-        self.block_uids: dict[str, int] = {}
-        for color in BLOCK_COLORS:
-            box = assets.block_box(scene, color)
-            uid = client.loadURDF(
-                write_urdf(urdf_text(f"{color}_block", (box,), base_mass=assets.BLOCK_MASS)),
-                basePosition=(0.0, 0.0, PARKING_HEIGHT + len(self.block_uids)),
-            )
-            client.changeDynamics(
-                uid, -1, lateralFriction=BLOCK_LATERAL_FRICTION, spinningFriction=BLOCK_SPINNING_FRICTION
-            )
-            self.block_uids[color] = uid
-        self._block_order_uids = tuple(self.block_uids[c] for c in assets.block_order(scene))
-
-        self._parts: dict[tuple[int, int], str] = {
-            (self.desk_uid, -1 if name == "base" else links[name]): part for name, part in _LINK_PARTS.items()
-        }
+        self.block_uids = {color: bodies.blocks[color] for color in BLOCK_COLORS}
+        self._block_order_uids = tuple(bodies.blocks.values())
+        self._parts = {(self.desk_uid, link): part for link, part in bodies.link_parts.items()}
+        self._robot_uid = robot_uid
         self._body_parts = {self.ground_uid: FLOOR, robot_uid: ROBOT}
         self._body_parts.update({uid: f"{color}_block" for color, uid in self.block_uids.items()})
 
@@ -153,21 +194,19 @@ class TabletopScene:
     def update_lights(self):
         """Run once per control step: LED toggles on a button press, the bulb follows the switch."""
         button, switch = (s[0] for s in self._p.getJointStates(self.desk_uid, self._joint_index[2:]))
-        pressed = button > LED_PRESS_THRESHOLD
+        pressed = button > self._press_threshold
         led = self.led ^ 1 if pressed and not self._button_pressed else self.led
         self._button_pressed = pressed
-        bulb = int(switch > BULB_SWITCH_THRESHOLD)
+        bulb = int(switch > self._switch_threshold)
         if (led, bulb) != (self.led, self.lightbulb):
             self.led, self.lightbulb = led, bulb
             self._show_lights()
 
     def _show_lights(self):
-        self._p.changeVisualShape(
-            self.desk_uid, self._led_link, rgbaColor=LED_ON_RGBA if self.led else assets.LIGHT_OFF_RGBA
-        )
-        self._p.changeVisualShape(
-            self.desk_uid, self._bulb_link, rgbaColor=BULB_ON_RGBA if self.lightbulb else assets.LIGHT_OFF_RGBA
-        )
+        for light in LIGHTS:
+            on = getattr(self, light)
+            rgba = self.bodies.light_on_rgba[light] if on else assets.LIGHT_OFF_RGBA
+            self._p.changeVisualShape(self.desk_uid, self.bodies.lights[light], rgbaColor=rgba)
 
     # --- state --------------------------------------------------------------------------------
 
@@ -197,7 +236,7 @@ class TabletopScene:
         for joint, q in zip(self._joint_index, scene_obs[:4].tolist(), strict=True):
             self._p.resetJointState(self.desk_uid, joint, q)
         self.lightbulb, self.led = int(scene_obs[4] > 0.5), int(scene_obs[5] > 0.5)
-        self._button_pressed = scene_obs[2] > LED_PRESS_THRESHOLD
+        self._button_pressed = scene_obs[2] > self._press_threshold
         self._show_lights()
         for i, uid in enumerate(self._block_order_uids):
             pose = scene_obs[BLOCKS_START + BLOCK_DIM * i : BLOCKS_START + BLOCK_DIM * (i + 1)].tolist()
@@ -219,18 +258,29 @@ class TabletopScene:
             for c in self._p.getClosestPoints(bodyA=uid, bodyB=other, distance=CONTACT_DISTANCE)
         )
 
+    def robot_contacts(self) -> frozenset[str]:
+        """The bodies the robot touches within CONTACT_DISTANCE, one name per body (any desk link is
+        DESK), as CALVIN's robot info lists the bodies of the robot's contact points."""
+        others = [self.desk_uid, *(body for body in self._body_parts if body != self._robot_uid)]
+        return frozenset(
+            DESK if c[2] == self.desk_uid else self._body_parts[c[2]]
+            for other in others
+            for c in self._p.getClosestPoints(bodyA=self._robot_uid, bodyB=other, distance=CONTACT_DISTANCE)
+        )
+
     def scene_state(self) -> SceneState:
         """Snapshot for the task oracles."""
         slider, drawer, button, switch = self.joint_positions()
         blocks = {}
         for color, uid in self.block_uids.items():
             pos, orn = self._p.getBasePositionAndOrientation(uid)
-            contacts = self.touching(uid)
+            lin_vel, ang_vel = self._p.getBaseVelocity(uid)
             blocks[color] = BlockState(
                 pos=np.array(pos),
                 euler=np.array(self._p.getEulerFromQuaternion(orn)),
-                lin_vel=np.array(self._p.getBaseVelocity(uid)[0]),
-                contacts=contacts,
+                lin_vel=np.array(lin_vel),
+                ang_vel=np.array(ang_vel),
+                contacts=self.touching(uid),
             )
         return SceneState(
             slider=slider,
@@ -240,4 +290,5 @@ class TabletopScene:
             lightbulb=self.lightbulb,
             led=self.led,
             blocks=blocks,
+            robot_contacts=self.robot_contacts(),
         )

@@ -30,6 +30,7 @@ class BlockState:
     pos: np.ndarray  # (3,) world xyz, metres
     euler: np.ndarray  # (3,) PyBullet Euler xyz, radians
     lin_vel: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) m/s
+    ang_vel: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) rad/s, world frame
     contacts: frozenset[str] = frozenset()  # names above; another block as "<color>_block"
 
 
@@ -42,3 +43,6 @@ class SceneState:
     lightbulb: int  # 0/1
     led: int  # 0/1
     blocks: dict[str, BlockState]  # keyed by colour: "red", "blue", "pink"
+    # The bodies the robot touches, as CALVIN's robot info lists them: one name per body, so any
+    # link of the desk is DESK, the ground FLOOR, a block "<color>_block".
+    robot_contacts: frozenset[str] = frozenset()

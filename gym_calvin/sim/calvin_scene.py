@@ -1,0 +1,180 @@
+"""CALVIN's own scenes and robot, loaded from a user's calvin_env checkout (`sim.calvin_checkout`).
+
+The bodies are loaded in calvin_env's order (robot, the robot's base cylinder, blocks, table,
+plane), so that body ids, and with them the solver's fixed order of contact pairs, are calvin_env's.
+The robot follows calvin_env's: inverse kinematics on the tcp link with null-space bounds of +-7 for
+every joint, the solution clipped to the configured soft limits, a gear constraint that keeps the
+two fingers symmetric, finger motors limited to 1 m/s, and robot_obs read from the tcp link's
+state as the last physics step left it. docs/calvin.md lists what differs and why.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+
+from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, RobotConfig
+from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
+from gym_calvin.sim.scene import TabletopBodies, joints_by_name, links_by_name
+from gym_calvin.sim.state import BUTTON, DESK, DRAWER, SHELF, SLIDE_DOOR, SWITCH
+
+# calvin_env's table links and the contact parts they are (state.py names).
+TABLE_LINK_PARTS = {
+    "base_link": DESK,
+    "plank_link": SHELF,
+    "drawer_link": DRAWER,
+    "slide_link": SLIDE_DOOR,
+    "button_link": BUTTON,
+    "switch_link": SWITCH,
+    "led_link": DESK,
+    "light_link": DESK,
+}
+GRIPPER_CAMERA_LINK = "gripper_cam"
+# calvin_env robot.py: the fingers' gear constraint and speed limit, the null-space IK's bounds.
+FINGER_GEAR = {"gearRatio": -1, "erp": 0.1, "maxForce": 50}
+FINGER_MAX_VELOCITY = 1.0
+NULL_SPACE_BOUND = 7.0
+# calvin_env robot.py add_base_cylinder: a white visual-only cylinder under the robot's base.
+BASE_CYLINDER_RADIUS = 0.13
+BASE_CYLINDER_BACK = 0.05  # m behind the base, along the base's yaw
+
+
+class CalvinPanda(PandaRobot):
+    """calvin_env's Panda with the longer fingers, configured by the checkout's robot YAMLs."""
+
+    gripper_max_velocity = FINGER_MAX_VELOCITY
+
+    def __init__(self, client, config: RobotConfig):
+        self.config = config
+        self.gripper_forces = (config.gripper_force / 100, config.gripper_force)  # calvin_env control_gripper
+        super().__init__(client)
+
+    def _load_body(self) -> int:
+        config = self.config
+        orientation = self._p.getQuaternionFromEuler(config.base_orientation)
+        uid = self._p.loadURDF(str(config.urdf), config.base_position, orientation, useFixedBase=True)
+        x, y, z = config.base_position
+        yaw = config.base_orientation[2]
+        cylinder = self._p.createVisualShape(
+            pybullet.GEOM_CYLINDER,
+            rgbaColor=(1.0, 1.0, 1.0, 1.0),
+            radius=BASE_CYLINDER_RADIUS,
+            length=z,
+            visualFramePosition=(x - BASE_CYLINDER_BACK * np.cos(yaw), y - BASE_CYLINDER_BACK * np.sin(yaw), z / 2),
+        )
+        self._p.createMultiBody(baseVisualShapeIndex=cylinder)
+        left, right = config.gripper_joint_ids
+        gear = self._p.createConstraint(
+            uid,
+            left,
+            uid,
+            right,
+            jointType=pybullet.JOINT_GEAR,
+            jointAxis=(1, 0, 0),
+            parentFramePosition=(0, 0, 0),
+            childFramePosition=(0, 0, 0),
+        )
+        self._p.changeConstraint(gear, **FINGER_GEAR)
+        return uid
+
+    def _configure_limits(self, movable_info: list) -> None:
+        config = self.config
+        names = {i: self._p.getJointInfo(self.uid, i)[1].decode() for i in range(self._p.getNumJoints(self.uid))}
+        expected = dict(
+            zip(config.arm_joint_ids + config.gripper_joint_ids, ARM_JOINT_NAMES + FINGER_JOINT_NAMES, strict=True)
+        )
+        wrong = {i: name for i, name in expected.items() if names.get(i) != name}
+        if wrong:
+            raise CheckoutError(f"{config.urdf}: the robot YAML's joint ids do not name the joints {wrong}")
+        if config.tcp_link_id not in names or GRIPPER_CAMERA_LINK not in self._links:
+            raise CheckoutError(
+                f"{config.urdf} lacks the tcp link (id {config.tcp_link_id}) or the link {GRIPPER_CAMERA_LINK!r}"
+            )
+        self.tcp_link = config.tcp_link_id
+        self.camera_link = self._links[GRIPPER_CAMERA_LINK]
+        n = len(movable_info)
+        self._lower, self._upper, self._ranges = [-NULL_SPACE_BOUND] * n, [NULL_SPACE_BOUND] * n, [NULL_SPACE_BOUND] * n
+        self._rest = list(config.neutral_joints) + [config.gripper_open] * 2
+        self._arm_lower = np.array(config.lower_limits)
+        self._arm_upper = np.array(config.upper_limits)
+
+    def reset(self, arm_joints=None, gripper_opening: float | None = None, gripper_action: int = 1):
+        """As calvin_env's reset: joints set and held, the fingers held at their reset opening with
+        the closing force, the target read back from the tcp link."""
+        config = self.config
+        arm_joints = config.neutral_joints if arm_joints is None else arm_joints
+        opening = 2 * config.gripper_open if gripper_opening is None else float(gripper_opening)
+        for joint, q in zip(self.arm_joints, arm_joints, strict=True):
+            self._p.resetJointState(self.uid, joint, float(q))
+        for joint in self.finger_joints:
+            self._p.resetJointState(self.uid, joint, opening / 2)
+        self.gripper_action = 1 if gripper_action > 0 else -1
+        self._command_joints(np.asarray(arm_joints, dtype=float))
+        self._command_fingers(opening / 2, config.gripper_force)
+        self.target_pos, self.target_euler = self.tool_pose()
+
+    def _tcp_pose(self):
+        state = self._p.getLinkState(self.uid, self.tcp_link)
+        return state[0], state[1]
+
+    def _solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
+        solution = self._p.calculateInverseKinematics(
+            self.uid,
+            self.tcp_link,
+            tcp_pos,
+            tcp_orn,
+            lowerLimits=self._lower,
+            upperLimits=self._upper,
+            jointRanges=self._ranges,
+            restPoses=self._rest,
+        )
+        return np.clip(solution[:7], self._arm_lower, self._arm_upper)
+
+    def _command_joints(self, arm_joints: np.ndarray):
+        for joint, q in zip(self.arm_joints, arm_joints.tolist(), strict=True):
+            self._p.setJointMotorControl2(
+                self.uid,
+                joint,
+                pybullet.POSITION_CONTROL,
+                targetPosition=q,
+                force=self.config.max_joint_force,
+                maxVelocity=self.config.max_velocity,
+            )
+
+    def _command_gripper(self):
+        opening = self.config.gripper_open if self.gripper_action > 0 else 0.0
+        force = self.gripper_forces[0] if self.gripper_action > 0 else self.gripper_forces[1]
+        self._command_fingers(opening, force)
+
+    def _camera_pose(self):
+        state = self._p.getLinkState(self.uid, self.camera_link)
+        return state[0], state[1]
+
+
+def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> TabletopBodies:
+    """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
+    table = checkout.table(scene)
+    blocks = {
+        color: client.loadURDF(str(path), (0.0, 0.0, 5.0 + i), globalScaling=table.scaling)
+        for i, (color, path) in enumerate(checkout.blocks(scene))
+    }
+    desk = client.loadURDF(
+        str(table.urdf), table.position, client.getQuaternionFromEuler(table.orientation), globalScaling=table.scaling
+    )
+    ground = client.loadURDF(str(checkout.plane()))
+    joints, links = joints_by_name(client, desk), links_by_name(client, desk)
+    joint_names = (*table.door_joints, table.button_joint, table.switch_joint)
+    missing = [name for name in joint_names if name not in joints]
+    missing += [name for name in (*TABLE_LINK_PARTS, *table.light_links.values()) if name not in links]
+    missing = [name for name in missing if name != "base_link"]
+    if missing:
+        raise CheckoutError(f"{table.urdf} lacks the joints or links {missing}")
+    return TabletopBodies(
+        desk=desk,
+        ground=ground,
+        blocks=blocks,
+        joints=tuple(joints[name] for name in joint_names),
+        link_parts={(-1 if name == "base_link" else links[name]): part for name, part in TABLE_LINK_PARTS.items()},
+        lights={light: links[link] for light, link in table.light_links.items()},
+        light_on_rgba=table.light_colors,
+    )
