@@ -333,8 +333,11 @@ def test_grasped_start_state_holds_the_block(closing):
     env = closing(CalvinEnv(task="place_in_slider", obs_type="state"))
     env.reset(seed=0)
     obs, *_ = run(env, np.zeros(7, dtype=np.float32) - np.eye(7)[6], 20)  # stay, gripper closed
-    held = [c for c, b in env.scene_state().blocks.items() if b.contacts == {ROBOT}]
+    state = env.scene_state()
+    held = [c for c, b in state.blocks.items() if b.contacts == {ROBOT}]
     assert len(held) == 1
+    # The robot touches that block alone (its base on the pedestal does not count), as CALVIN's place needs.
+    assert state.robot_contacts == {f"{held[0]}_block"}
     assert obs["agent_pos"][6] > 0.03, "the closed fingers rest on the block, not on each other"
 
 

@@ -260,12 +260,15 @@ class TabletopScene:
 
     def robot_contacts(self) -> frozenset[str]:
         """The bodies the robot touches within CONTACT_DISTANCE, one name per body (any desk link is
-        DESK), as CALVIN's robot info lists the bodies of the robot's contact points."""
+        DESK), as CALVIN's robot info lists the bodies of the robot's contact points. The robot's base
+        resting on its procedural pedestal does not count: CALVIN's base stands on nothing (its
+        cylinder is drawn only)."""
         others = [self.desk_uid, *(body for body in self._body_parts if body != self._robot_uid)]
         return frozenset(
             DESK if c[2] == self.desk_uid else self._body_parts[c[2]]
             for other in others
             for c in self._p.getClosestPoints(bodyA=self._robot_uid, bodyB=other, distance=CONTACT_DISTANCE)
+            if not (c[2] == self.ground_uid and c[3] == -1)
         )
 
     def scene_state(self) -> SceneState:
