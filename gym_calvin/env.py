@@ -88,7 +88,8 @@ def load_world(
         robot = PandaRobot(client)
         return robot, TabletopScene(client, scene, robot.uid)
     robot = CalvinPanda(client, checkout.robot(scene))
-    return robot, TabletopScene(client, scene, robot.uid, load_calvin_tabletop(client, checkout, scene))
+    bodies = load_calvin_tabletop(client, checkout, scene)
+    return robot, TabletopScene(client, scene, robot.uid, bodies, deterministic_pairs=False)
 
 
 def camera_settings(checkout: CalvinCheckout | None) -> tuple[dict, dict]:

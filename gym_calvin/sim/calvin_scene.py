@@ -15,7 +15,7 @@ import pybullet
 
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, RobotConfig
 from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
-from gym_calvin.sim.scene import TabletopBodies, joints_by_name, links_by_name
+from gym_calvin.sim.scene import PARKING_HEIGHT, TabletopBodies, joints_by_name, links_by_name
 from gym_calvin.sim.state import BUTTON, DESK, DRAWER, SHELF, SLIDE_DOOR, SWITCH
 
 # calvin_env's table links and the contact parts they are (state.py names).
@@ -155,7 +155,7 @@ def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> Tablet
     """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
     table = checkout.table(scene)
     blocks = {
-        color: client.loadURDF(str(path), (0.0, 0.0, 5.0 + i), globalScaling=table.scaling)
+        color: client.loadURDF(str(path), (0.0, 0.0, PARKING_HEIGHT + i), globalScaling=table.scaling)
         for i, (color, path) in enumerate(checkout.blocks(scene))
     }
     desk = client.loadURDF(

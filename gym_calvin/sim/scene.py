@@ -138,15 +138,23 @@ class TabletopScene:
 
     `bodies` are our procedural ones by default, or CALVIN's (`gym_calvin.sim.calvin_scene`)."""
 
-    def __init__(self, client, scene: str, robot_uid: int, bodies: TabletopBodies | None = None):
+    def __init__(
+        self,
+        client,
+        scene: str,
+        robot_uid: int,
+        bodies: TabletopBodies | None = None,
+        deterministic_pairs: bool = True,
+    ):
         self._p = client
         self.scene = scene
         self.layout = assets.get_layout(scene)
         client.setTimeStep(1.0 / PHYSICS_HZ)
         client.setGravity(0.0, 0.0, GRAVITY)
-        # As calvin_env's play_table_env: the solver takes contact pairs in a fixed order, so a
-        # reset's outcome does not depend on what the previous episode did.
-        client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+        # The solver takes contact pairs in a fixed order, so that an outcome does not depend on the
+        # order in which the broadphase found them. calvin_env asks for this too, but its own
+        # resetSimulation then clears the flag, so CALVIN's scenes run without it (docs/calvin.md).
+        client.setPhysicsEngineParameter(deterministicOverlappingPairs=int(deterministic_pairs))
         bodies = load_procedural_tabletop(client, scene) if bodies is None else bodies
         self.bodies = bodies
         self.ground_uid = bodies.ground
