@@ -202,6 +202,14 @@ def test_split_without_scene_info_is_env_d_and_cli_limits_episodes(tmp_path):
     assert sorted(annotations["task_name"]) == sorted(w[2] for w in WINDOWS if w[1] <= sorted(SEGMENTS)[0][1])
 
 
+def test_converting_videos_shows_our_progress_bar_and_no_encoder_statistics(tmp_path, capfd):
+    split = write_calvin_split(tmp_path / "validation", scene_info=None, scene="D")
+    convert_calvin_cli.main(["--input", str(split), "--output-root", str(tmp_path / "out"), "--repo-id", REPO_ID])
+    captured = capfd.readouterr()
+    assert "converting CALVIN" in captured.err
+    assert "libx264" not in captured.err + captured.out
+
+
 def test_scene_flag_overrides_scene_info(tmp_path):
     split = write_calvin_split(tmp_path / "training", scene_info={"calvin_scene_A": [0, 60]}, scene="C")
     root = tmp_path / "out"

@@ -21,6 +21,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import av
 import datasets
 import numpy as np
 import pandas as pd
@@ -160,13 +161,16 @@ class LanguageWindow:
 
 
 @contextlib.contextmanager
-def _datasets_progress_bars_off():
-    """Silence the `datasets` library's per-episode "Map" bars, which would interleave with ours."""
+def _quiet_episode_saving():
+    """Silence the `datasets` library's per-episode "Map" bars and libav's per-video encoder
+    statistics (a dozen `[libx264 @ ...]` lines per video), which would interleave with our bar."""
     enabled = datasets.is_progress_bar_enabled()
     datasets.disable_progress_bars()
+    av.logging.set_libav_level(av.logging.ERROR)
     try:
         yield
     finally:
+        av.logging.set_libav_level(av.logging.INFO)  # libav's default
         if enabled:
             datasets.enable_progress_bars()
 
@@ -329,7 +333,7 @@ class PlayDatasetWriter:
         first_index = self.num_frames
         # Sequential encoding: LeRobot's parallel path forks a process pool from this (threaded)
         # process per episode, which risks deadlocks in long conversions for little gain here.
-        with _datasets_progress_bars_off():
+        with _quiet_episode_saving():
             dataset.save_episode(parallel_encoding=False)
         for window in sorted(windows, key=lambda w: (w.start, w.end)):
             self._windows.append(
