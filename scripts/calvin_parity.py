@@ -174,6 +174,7 @@ def steps_per_second(root: Path, renderer: str, steps: int, seed: int) -> dict:
     state, _ = get_sequences()[0]
     start = initial_scene_obs(state, "D", calvin_state_rng(state))
     actions = np.random.default_rng(seed).uniform(-1, 1, (steps, 7))
+    actions[:, 6] = np.where(actions[:, 6] < 0, -1.0, 1.0)  # calvin_env takes only -1 or 1
     rates = {}
     calvin = make_calvin_env(root, use_egl=renderer == "egl")
     calvin.reset(scene_obs=start)
