@@ -4,6 +4,8 @@ Runs in a Python where calvin_env (with hydra-core and omegaconf) and gym_calvin
 
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer tiny
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer egl --json parity_egl.json
+    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --record /tmp/recorded   # calvin_env
+    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --replay /tmp/recorded   # lerobot
 
 Both envs are built for scene D with calvin_env's longer-finger Panda and its static and gripper
 cameras, reset to the physical start state of evaluation chain 0, and compared:
@@ -13,7 +15,9 @@ cameras, reset to the physical start state of evaluation chain 0, and compared:
 - a scripted push and a grasp-and-lift, driven by a waypoint controller on calvin_env and the same
   actions replayed in gym_calvin: the moved blocks' distance;
 - each env's steps per second alone, both cameras rendered (run it on an otherwise idle core).
-It prints each figure with its tolerance and exits 1 if one is exceeded.
+It prints each figure with its tolerance and exits 1 if one is exceeded. `--record` writes two
+episodes recorded in calvin_env (random actions, the push) in the layout of CALVIN's dataset;
+`--replay` converts them with gym_calvin's converter and replays their actions in gym_calvin.
 """
 
 from __future__ import annotations
@@ -41,6 +45,17 @@ TOLERANCES = {
     "push_block_m": 3e-3,
     "lift_block_m": 3e-3,
 }
+
+
+def tolerances(figures: dict) -> dict:
+    """The bound of each figure present: the replay's tcp as the random actions', its blocks as a push."""
+    bounds = dict(TOLERANCES)
+    for name in figures:
+        if name.startswith("replay_"):
+            bounds[name] = TOLERANCES["random_tcp_m"] if name.endswith("tcp_m") else TOLERANCES["push_block_m"]
+    return {name: bound for name, bound in bounds.items() if name in figures}
+
+
 MOVED = 1e-3  # m: a block that moved more than this in calvin_env counts as touched
 
 
@@ -109,15 +124,21 @@ class Pair:
         return float(np.abs(theirs - ours).mean())
 
 
-def waypoint_actions(pair: Pair, waypoints, steps_per_waypoint: int = 40) -> list[np.ndarray]:
+STEPS_PER_WAYPOINT = 40
+
+
+def toward(tcp, target, gripper: float) -> np.ndarray:
+    """The relative action that moves the tcp straight towards target (at most 2 cm a step)."""
+    return np.r_[np.clip((np.asarray(target) - np.asarray(tcp)) / 0.02, -1.0, 1.0), 0.0, 0.0, 0.0, gripper]
+
+
+def waypoint_actions(pair: Pair, waypoints) -> list[np.ndarray]:
     """Relative actions that move calvin_env's tcp through (xyz, gripper) waypoints; each is also
     stepped in gym_calvin. Returns the actions."""
     actions = []
     for target, gripper in waypoints:
-        for _ in range(steps_per_waypoint):
-            tcp = np.asarray(pair.calvin_obs["robot_obs"][:3])
-            delta = np.clip((np.asarray(target) - tcp) / 0.02, -1.0, 1.0)
-            action = np.r_[delta, 0.0, 0.0, 0.0, gripper]
+        for _ in range(STEPS_PER_WAYPOINT):
+            action = toward(pair.calvin_obs["robot_obs"][:3], target, gripper)
             pair.step(action)
             actions.append(action)
     return actions
@@ -195,6 +216,83 @@ def steps_per_second(root: Path, renderer: str, steps: int, seed: int) -> dict:
     return rates
 
 
+def record_split(root: Path, split_dir: Path, renderer: str, seed: int) -> None:
+    """Two episodes recorded in calvin_env in the layout of CALVIN's dataset (docs/calvin.md): random
+    relative actions, then the scripted push, with one language window each."""
+    state, _ = get_sequences()[0]
+    start = initial_scene_obs(state, "D", calvin_state_rng(state))
+    table_block = next(i for i, color in enumerate(BLOCK_COLORS) if state[f"{color}_block"] == "table")
+    env = make_calvin_env(root, use_egl=renderer == "egl")
+    rng = np.random.default_rng(seed)
+    random_actions = [np.r_[rng.uniform(-1, 1, 6), 1.0 if rng.random() < 0.5 else -1.0] for _ in range(60)]
+    push = push_plan(block_positions(start)[table_block])
+    plans = {"random": random_actions, "push": [waypoint for waypoint in push for _ in range(STEPS_PER_WAYPOINT)]}
+    split_dir.mkdir(parents=True, exist_ok=True)
+    frame_id, bounds = 0, []
+    for episode, plan in plans.items():
+        obs = env.reset(scene_obs=start)
+        first = frame_id
+        for step in plan:
+            action = step if episode == "random" else toward(obs["robot_obs"][:3], *step)
+            robot = env.robot  # calvin_env's absolute action: the target pose the relative one leads to
+            absolute = np.r_[robot.target_pos + action[:3] * 0.02, robot.target_orn + action[3:6] * 0.05, action[6]]
+            np.savez_compressed(
+                split_dir / f"episode_{frame_id:07d}.npz",
+                rgb_static=obs["rgb_obs"]["rgb_static"],
+                rgb_gripper=obs["rgb_obs"]["rgb_gripper"],
+                robot_obs=np.asarray(obs["robot_obs"]),
+                scene_obs=np.asarray(obs["scene_obs"]),
+                actions=absolute,
+                rel_actions=action,
+            )
+            obs, *_ = env.step(action)
+            frame_id += 1
+        bounds.append((first, frame_id - 1))
+    np.save(split_dir / "ep_start_end_ids.npy", np.array(bounds))
+    annotations = {
+        "language": {"ann": ["move around", "push the block right"], "task": ["random", "push_blue_block_right"]},
+        "info": {"indx": [(a, min(a + 40, b)) for a, b in bounds]},
+    }
+    (split_dir / "lang_annotations").mkdir(exist_ok=True)
+    np.save(split_dir / "lang_annotations" / "auto_lang_ann.npy", annotations, allow_pickle=True)
+    env.close()
+    env.ownsPhysicsClient = False
+
+
+def replay_split(root: Path, split_dir: Path, output_root: Path) -> dict:
+    """Convert a recorded split with gym_calvin's converter, then replay each episode's actions in
+    gym_calvin from its first frame: the largest tcp and block distances to the recording."""
+    from lerobot.datasets import LeRobotDataset
+
+    from gym_calvin.data.convert import convert
+    from gym_calvin.sim.scene_obs import from_rgb_order
+
+    convert(split_dir, output_root, "local/calvin_env_recording", overwrite=True)
+    dataset = LeRobotDataset("local/calvin_env_recording", root=output_root)
+    env = CalvinEnv(task="free_play", obs_type="state", calvin_env_path=str(root))
+    episodes = dataset.meta.episodes
+    figures = {}
+    for episode in range(dataset.meta.total_episodes):
+        begin, end = int(episodes["dataset_from_index"][episode]), int(episodes["dataset_to_index"][episode])
+        frames = [dataset.hf_dataset[i] for i in range(begin, end)]
+        state = lambda f, key: np.asarray(f[key], dtype=np.float64)  # noqa: E731
+        env.reset(
+            options={
+                "scene_obs": from_rgb_order(state(frames[0], "observation.environment_state"), "D"),
+                "robot_obs": state(frames[0], "observation.state"),
+            }
+        )
+        tcp, blocks = 0.0, 0.0
+        for now, following in zip(frames[:-1], frames[1:], strict=True):
+            obs, *_ = env.step(state(now, "action"))
+            tcp = max(tcp, float(np.linalg.norm(obs["agent_pos"][:3] - state(following, "observation.state")[:3])))
+            recorded = block_positions(from_rgb_order(state(following, "observation.environment_state"), "D"))
+            blocks = max(blocks, float(np.linalg.norm(block_positions(env.scene_obs()) - recorded, axis=1).max()))
+        figures[f"replay_{episode}_tcp_m"], figures[f"replay_{episode}_blocks_m"] = tcp, blocks
+    env.close()
+    return figures
+
+
 def push_plan(block: np.ndarray):
     """Down beside the block's -x side, then push it 12 cm towards +x."""
     x, y, z = block
@@ -220,14 +318,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--speed-steps", type=int, default=100, help="steps of each env alone for steps/s (0: none)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--record", type=Path, help="instead: record a CALVIN-layout split here (needs calvin_env)")
+    parser.add_argument("--replay", type=Path, help="instead: convert a recorded split and replay it (needs lerobot)")
     args = parser.parse_args(argv)
     root = args.calvin_env.expanduser().resolve()
-    figures = measure(root, args.renderer, args.random_steps, args.seed)
-    if args.speed_steps:
+    if args.record:
+        record_split(root, args.record, args.renderer, args.seed)
+        print(f"recorded {args.record}")
+        return 0
+    if args.replay:
+        figures = replay_split(root, args.replay, args.replay.with_name(args.replay.name + "_lerobot"))
+    else:
+        figures = measure(root, args.renderer, args.random_steps, args.seed)
+    if args.speed_steps and not args.replay:
         figures.update(steps_per_second(root, args.renderer, args.speed_steps, args.seed))
-    failed = [name for name, limit in TOLERANCES.items() if not figures[name] <= limit]
+    failed = [name for name, limit in tolerances(figures).items() if not figures[name] <= limit]
     for name, value in figures.items():
-        limit = TOLERANCES.get(name)
+        limit = tolerances(figures).get(name)
         verdict = "" if limit is None else ("ok" if name not in failed else "OVER") + f" (<= {limit:g})"
         print(f"{name:28s} {value:12.6g}  {verdict}")
     if args.json:
