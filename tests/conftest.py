@@ -2,6 +2,15 @@
 
 import pytest
 
+from gym_calvin.sim.calvin_checkout import ENV_VAR
+
+
+@pytest.fixture(autouse=True)
+def procedural_scenes_by_default(monkeypatch):
+    """A $CALVIN_ENV_PATH of the shell (it switches every env to CALVIN's own scenes) stays out of
+    the tests; the ones that want a checkout pass it explicitly."""
+    monkeypatch.delenv(ENV_VAR, raising=False)
+
 
 @pytest.fixture
 def closing():
