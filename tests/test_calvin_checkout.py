@@ -6,9 +6,12 @@ import numpy as np
 import pybullet
 import pytest
 from calvin_checkout_standin import write_standin_checkout
+from test_env_eval import RecordingPolicy, run_rollout
 
+from gym_calvin import env as env_module
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
+from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.sim import robot as robot_module
 from gym_calvin.sim import scene as scene_module
 from gym_calvin.sim.calvin_checkout import ENV_VAR, CalvinCheckout, CheckoutError, resolve_checkout_path
@@ -131,3 +134,21 @@ def test_env_config_passes_the_checkout(checkout):
     config = CalvinEnvConfig(calvin_env_path=str(checkout))
     assert config.gym_kwargs["calvin_env_path"] == str(checkout)
     assert JOINT_PARTS == tuple(JOINT_NAMES)
+
+
+def test_lerobot_rollout_runs_chains_in_calvin_mode(checkout, monkeypatch, closing):
+    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state", calvin_env_path=str(checkout))
+    vec = closing(config.create_envs(n_envs=2)["calvin"][0])
+    assert all(env.unwrapped.calvin_env_path == str(checkout.resolve()) for env in vec.envs)
+    out = run_rollout(vec, RecordingPolicy(), seeds=[1000, 1001])
+    assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
+
+
+def test_the_play_agent_refuses_calvin_scenes_with_the_reason(checkout, closing):
+    from gym_calvin.play.agent import PlayAgent
+
+    env = make_env(closing, checkout, task="free_play")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="procedural geometry"):
+        PlayAgent(env, np.random.default_rng(0))
