@@ -87,6 +87,12 @@ def test_a_missing_file_is_named(closing, checkout):
         make_env(closing, checkout)
 
 
+def test_a_file_pybullet_cannot_load_is_named(closing, checkout):
+    (checkout / "data" / "blocks" / "block_blue_small.urdf").write_text("<robot name='broken'><link")
+    with pytest.raises(CheckoutError, match="cannot load .*block_blue_small.urdf"):
+        make_env(closing, checkout)
+
+
 def test_a_missing_config_value_is_named(checkout):
     path = checkout / "conf" / "robot" / "panda.yaml"
     path.write_text(path.read_text().replace("tcp_link_id: 13\n", ""))

@@ -39,6 +39,14 @@ BASE_CYLINDER_RADIUS = 0.13
 BASE_CYLINDER_BACK = 0.05  # m behind the base, along the base's yaw
 
 
+def load_urdf(client, path, *args, **kwargs) -> int:
+    """`client.loadURDF` of a checkout's file, naming the file if PyBullet cannot load it."""
+    try:
+        return client.loadURDF(str(path), *args, **kwargs)
+    except pybullet.error as error:
+        raise CheckoutError(f"PyBullet cannot load {path} of the calvin_env checkout: {error}") from error
+
+
 class CalvinPanda(PandaRobot):
     """calvin_env's Panda with the longer fingers, configured by the checkout's robot YAMLs."""
 
@@ -52,7 +60,7 @@ class CalvinPanda(PandaRobot):
     def _load_body(self) -> int:
         config = self.config
         orientation = self._p.getQuaternionFromEuler(config.base_orientation)
-        uid = self._p.loadURDF(str(config.urdf), config.base_position, orientation, useFixedBase=True)
+        uid = load_urdf(self._p, config.urdf, config.base_position, orientation, useFixedBase=True)
         x, y, z = config.base_position
         yaw = config.base_orientation[2]
         cylinder = self._p.createVisualShape(
@@ -155,13 +163,12 @@ def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> Tablet
     """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
     table = checkout.table(scene)
     blocks = {
-        color: client.loadURDF(str(path), (0.0, 0.0, PARKING_HEIGHT + i), globalScaling=table.scaling)
+        color: load_urdf(client, path, (0.0, 0.0, PARKING_HEIGHT + i), globalScaling=table.scaling)
         for i, (color, path) in enumerate(checkout.blocks(scene))
     }
-    desk = client.loadURDF(
-        str(table.urdf), table.position, client.getQuaternionFromEuler(table.orientation), globalScaling=table.scaling
-    )
-    ground = client.loadURDF(str(checkout.plane()))
+    orientation = client.getQuaternionFromEuler(table.orientation)
+    desk = load_urdf(client, table.urdf, table.position, orientation, globalScaling=table.scaling)
+    ground = load_urdf(client, checkout.plane())
     joints, links = joints_by_name(client, desk), links_by_name(client, desk)
     joint_names = (*table.door_joints, table.button_joint, table.switch_joint)
     missing = [name for name in joint_names if name not in joints]
