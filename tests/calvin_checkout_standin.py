@@ -190,6 +190,7 @@ def write_standin_checkout(root: Path, scenes: str = "D") -> Path:
     write("conf/robot/panda_longer_finger.yaml", yaml.safe_dump(ROBOT_LONGER_FINGER_YAML, sort_keys=False))
     write("conf/cameras/cameras/static.yaml", yaml.safe_dump(STATIC_CAMERA_YAML, sort_keys=False))
     write("conf/cameras/cameras/gripper.yaml", yaml.safe_dump(GRIPPER_CAMERA_YAML, sort_keys=False))
+    write("conf/env/play_table_env.yaml", yaml.safe_dump({"seed": 0, "bullet_time_step": 240.0}, sort_keys=False))
     write("data/franka_panda/panda_longer_finger.urdf", robot_urdf())
     for color, kind, size in BLOCKS_D:
         write(f"data/blocks/block_{color}_{kind}.urdf", block_urdf(color, size))

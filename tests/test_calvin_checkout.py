@@ -15,6 +15,7 @@ from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.sim import robot as robot_module
 from gym_calvin.sim import scene as scene_module
 from gym_calvin.sim.calvin_checkout import ENV_VAR, CalvinCheckout, CheckoutError, resolve_checkout_path
+from gym_calvin.sim.calvin_scene import block_load_poses
 from gym_calvin.sim.scene import JOINT_PARTS
 
 JOINT_NAMES = {
@@ -158,3 +159,21 @@ def test_the_play_agent_refuses_calvin_scenes_with_the_reason(checkout, closing)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="procedural geometry"):
         PlayAgent(env, np.random.default_rng(0))
+
+
+def test_blocks_are_first_loaded_where_calvin_env_first_loads_them(checkout):
+    """calvin_env's first poses: a configured position as it is, "any" drawn in a surface's box, all
+    from the env seed's generator (the broadphase's history, and so the contact order, follows them)."""
+    scene_file = checkout / "conf" / "scene" / "calvin_scene_D.yaml"
+    scene_file.write_text(scene_file.read_text().replace("initial_pos: any", "initial_pos: [0.1, -0.1, 0.46]", 1))
+    first = block_load_poses(CalvinCheckout(checkout), "D")
+    again = block_load_poses(CalvinCheckout(checkout), "D")
+    assert all(np.array_equal(a[0], b[0]) and a[1] == b[1] for a, b in zip(first, again, strict=True))
+    np.testing.assert_array_equal(first[0][0], [0.1, -0.1, 0.46])  # red's configured position
+    low, high = CalvinCheckout(checkout).surfaces("D")["table"]
+    for position, orientation in first[1:]:
+        assert np.all(np.asarray(low) <= position) and np.all(position <= np.asarray(high))
+        assert orientation[:2] == (0.0, 0.0)  # a yaw only
+    env_file = checkout / "conf" / "env" / "play_table_env.yaml"
+    env_file.write_text(env_file.read_text().replace("seed: 0", "seed: 1"))
+    assert not np.array_equal(block_load_poses(CalvinCheckout(checkout), "D")[1][0], first[1][0])

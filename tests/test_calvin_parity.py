@@ -1,7 +1,7 @@
 """Opt-in: gym_calvin in CALVIN's own scenes against calvin_env itself (scripts/calvin_parity.py).
 
 Runs where $CALVIN_ENV_PATH names a calvin_env checkout and calvin_env (with hydra-core) is importable
-in this Python; skipped otherwise. The figures it checks are the ones the env meets (BENCHMARKS.md).
+in this Python; skipped otherwise. It checks the script's bounds (BENCHMARKS.md has the figures).
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ MET = {
     "gripper_image": 1.0,
     "random_tcp_m": 1e-3,
     "random_untouched_blocks_m": 2e-4,
+    "push_block_m": 3e-3,
+    "lift_block_m": 3e-3,
 }
 
 pytestmark = pytest.mark.skipif(not CHECKOUT, reason="set CALVIN_ENV_PATH to a calvin_env checkout to run it")

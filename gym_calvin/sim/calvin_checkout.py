@@ -12,6 +12,7 @@ The files read (paths relative to the checkout's root):
 - conf/robot/panda.yaml and conf/robot/panda_longer_finger.yaml (the latter overriding the former):
   the robot's URDF, joint ids, tcp link, forces, speed and soft joint limits;
 - conf/cameras/cameras/static.yaml and gripper.yaml: the two cameras;
+- conf/env/play_table_env.yaml: the seed of the blocks' first poses;
 - data/: the URDFs those name, and data/plane/plane.urdf.
 """
 
@@ -30,6 +31,7 @@ SCENE_FILE = "conf/scene/calvin_scene_{scene}.yaml"
 ROBOT_FILES = ("conf/robot/panda.yaml", "conf/robot/panda_longer_finger.yaml")
 CAMERA_FILE = "conf/cameras/cameras/{name}.yaml"
 PLANE_FILE = "data/plane/plane.urdf"
+ENV_FILE = "conf/env/play_table_env.yaml"
 
 
 class CheckoutError(ValueError):
@@ -59,6 +61,14 @@ class TableConfig:
     switch_joint: str
     light_links: dict[str, str]  # "lightbulb" / "led" -> link name
     light_colors: dict[str, tuple[float, float, float, float]]  # the colour of each light when on
+
+
+@dataclass(frozen=True)
+class BlockConfig:
+    color: str
+    urdf: Path
+    initial_pos: str | tuple[float, float, float]  # "any", a surface's name, or a position
+    initial_orn: str | tuple[float, float, float]  # "any" or Euler xyz
 
 
 @dataclass(frozen=True)
@@ -160,19 +170,42 @@ class CalvinCheckout:
             raise CheckoutError(f"{self.root / relative} must name one entry under {key}, got {names}")
         return names
 
-    def blocks(self, scene: str) -> tuple[tuple[str, Path], ...]:
-        """(colour, URDF) of the blocks in the scene file's order, which is scene_obs's order."""
+    def blocks(self, scene: str) -> tuple[BlockConfig, ...]:
+        """The blocks in the scene file's order, which is scene_obs's order."""
         relative = SCENE_FILE.format(scene=scene)
-        movable = self._get(self.scene(scene), relative, "objects", "movable_objects")
+        config = self.scene(scene)
+        movable = self._get(config, relative, "objects", "movable_objects")
+        surfaces = self._get(config, relative, "surfaces")
         blocks = []
         for name, entry in movable.items():
             color = name.removeprefix("block_")
             if color not in BLOCK_COLORS:
                 raise CheckoutError(f"{self.root / relative}: unknown movable object {name!r}")
-            blocks.append((color, self.file("data/" + self._get(entry, relative, "file"))))
-        if sorted(c for c, _ in blocks) != sorted(BLOCK_COLORS):
+            position, orientation = (self._get(entry, relative, key) for key in ("initial_pos", "initial_orn"))
+            if isinstance(position, str) and position != "any" and position not in surfaces:
+                raise CheckoutError(f"{self.root / relative}: {name}'s initial_pos {position!r} names no surface")
+            if isinstance(orientation, str) and orientation != "any":
+                raise CheckoutError(f"{self.root / relative}: {name}'s initial_orn must be 'any' or 3 angles")
+            blocks.append(
+                BlockConfig(
+                    color=color,
+                    urdf=self.file("data/" + self._get(entry, relative, "file")),
+                    initial_pos=position if isinstance(position, str) else _tuple(position),
+                    initial_orn=orientation if isinstance(orientation, str) else _tuple(orientation),
+                )
+            )
+        if sorted(b.color for b in blocks) != sorted(BLOCK_COLORS):
             raise CheckoutError(f"{self.root / relative} must list one block of each colour {BLOCK_COLORS}")
         return tuple(blocks)
+
+    def surfaces(self, scene: str) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """The scene's block sampling boxes: name -> (low xyz, high xyz)."""
+        surfaces = self._get(self.scene(scene), SCENE_FILE.format(scene=scene), "surfaces")
+        return {name: (_tuple(low), _tuple(high)) for name, (low, high) in surfaces.items()}
+
+    def env_seed(self) -> int:
+        """The seed of calvin_env's env config: it seeds where the blocks are first loaded."""
+        return int(self._get(self._yaml(ENV_FILE), ENV_FILE, "seed"))
 
     def robot(self, scene: str) -> RobotConfig:
         merged: dict = {}

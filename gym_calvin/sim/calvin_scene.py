@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 import pybullet
+from gymnasium.utils import seeding
 
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, RobotConfig
 from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
-from gym_calvin.sim.scene import PARKING_HEIGHT, TabletopBodies, joints_by_name, links_by_name
+from gym_calvin.sim.scene import TabletopBodies, joints_by_name, links_by_name
 from gym_calvin.sim.state import BUTTON, DESK, DRAWER, SHELF, SLIDE_DOOR, SWITCH
 
 # calvin_env's table links and the contact parts they are (state.py names).
@@ -51,6 +52,7 @@ class CalvinPanda(PandaRobot):
     """calvin_env's Panda with the longer fingers, configured by the checkout's robot YAMLs."""
 
     gripper_max_velocity = FINGER_MAX_VELOCITY
+    wrap_target = False
 
     def __init__(self, client, config: RobotConfig):
         self.config = config
@@ -100,71 +102,56 @@ class CalvinPanda(PandaRobot):
             )
         self.tcp_link = config.tcp_link_id
         self.camera_link = self._links[GRIPPER_CAMERA_LINK]
+        self.ik_link, self.ik_offset = self.tcp_link, None
+        self.arm_force, self.arm_max_velocity = config.max_joint_force, config.max_velocity
+        self.finger_open = config.gripper_open
+        self.neutral_joints = config.neutral_joints
         n = len(movable_info)
         self._lower, self._upper, self._ranges = [-NULL_SPACE_BOUND] * n, [NULL_SPACE_BOUND] * n, [NULL_SPACE_BOUND] * n
         self._rest = list(config.neutral_joints) + [config.gripper_open] * 2
         self._arm_lower = np.array(config.lower_limits)
         self._arm_upper = np.array(config.upper_limits)
 
-    def reset(self, arm_joints=None, gripper_opening: float | None = None, gripper_action: int = 1):
-        """As calvin_env's reset: joints set and held, the fingers held at their reset opening with
-        the closing force, the target read back from the tcp link."""
-        config = self.config
-        arm_joints = config.neutral_joints if arm_joints is None else arm_joints
-        opening = 2 * config.gripper_open if gripper_opening is None else float(gripper_opening)
-        for joint, q in zip(self.arm_joints, arm_joints, strict=True):
-            self._p.resetJointState(self.uid, joint, float(q))
-        for joint in self.finger_joints:
-            self._p.resetJointState(self.uid, joint, opening / 2)
-        self.gripper_action = 1 if gripper_action > 0 else -1
-        self._command_joints(np.asarray(arm_joints, dtype=float))
-        self._command_fingers(opening / 2, config.gripper_force)
-        self.target_pos, self.target_euler = self.tool_pose()
+    def _hold_fingers(self, opening: float):
+        """calvin_env holds the fingers at their reset opening with the closing force."""
+        self._command_fingers(opening, self.config.gripper_force)
 
     def _tcp_pose(self):
         state = self._p.getLinkState(self.uid, self.tcp_link)
         return state[0], state[1]
-
-    def _solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
-        solution = self._p.calculateInverseKinematics(
-            self.uid,
-            self.tcp_link,
-            tcp_pos,
-            tcp_orn,
-            lowerLimits=self._lower,
-            upperLimits=self._upper,
-            jointRanges=self._ranges,
-            restPoses=self._rest,
-        )
-        return np.clip(solution[:7], self._arm_lower, self._arm_upper)
-
-    def _command_joints(self, arm_joints: np.ndarray):
-        for joint, q in zip(self.arm_joints, arm_joints.tolist(), strict=True):
-            self._p.setJointMotorControl2(
-                self.uid,
-                joint,
-                pybullet.POSITION_CONTROL,
-                targetPosition=q,
-                force=self.config.max_joint_force,
-                maxVelocity=self.config.max_velocity,
-            )
-
-    def _command_gripper(self):
-        opening = self.config.gripper_open if self.gripper_action > 0 else 0.0
-        force = self.gripper_forces[0] if self.gripper_action > 0 else self.gripper_forces[1]
-        self._command_fingers(opening, force)
 
     def _camera_pose(self):
         state = self._p.getLinkState(self.uid, self.camera_link)
         return state[0], state[1]
 
 
+def block_load_poses(checkout: CalvinCheckout, scene: str) -> list[tuple[np.ndarray, tuple]]:
+    """Where calvin_env first loads its blocks, before any reset: each in turn takes its configured
+    position, or draws a surface ("any") and a position uniform in that surface's box, then its
+    configured orientation or a yaw uniform in [-pi, pi], from the env's generator (Gymnasium's
+    `np_random(seed)`, which is gym's). The broadphase keeps the order in which it first found
+    contact pairs, and with it the solver's order: loading the blocks elsewhere changes how
+    contacts resolve later on."""
+    rng, _ = seeding.np_random(checkout.env_seed())
+    surfaces = checkout.surfaces(scene)
+    poses = []
+    for block in checkout.blocks(scene):
+        position = block.initial_pos
+        if isinstance(position, str):
+            surface = rng.choice(list(surfaces)) if position == "any" else position
+            position = rng.uniform(*surfaces[surface])
+        euler = block.initial_orn if block.initial_orn != "any" else rng.uniform([0, 0, -np.pi], [0, 0, np.pi])
+        poses.append((np.asarray(position, dtype=float), pybullet.getQuaternionFromEuler(euler)))
+    return poses
+
+
 def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> TabletopBodies:
     """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
     table = checkout.table(scene)
+    poses = block_load_poses(checkout, scene)
     blocks = {
-        color: load_urdf(client, path, (0.0, 0.0, PARKING_HEIGHT + i), globalScaling=table.scaling)
-        for i, (color, path) in enumerate(checkout.blocks(scene))
+        block.color: load_urdf(client, block.urdf, position, orientation, globalScaling=table.scaling)
+        for block, (position, orientation) in zip(checkout.blocks(scene), poses, strict=True)
     }
     orientation = client.getQuaternionFromEuler(table.orientation)
     desk = load_urdf(client, table.urdf, table.position, orientation, globalScaling=table.scaling)

@@ -65,9 +65,19 @@ def wrap_to_pi(angles: np.ndarray) -> np.ndarray:
 class PandaRobot:
     """The arm in one PyBullet client, driven towards a tool-centre-point target pose."""
 
-    # Gripper motors: (open, close) force, and the fingers' speed limit (None: PyBullet's default).
+    # Motors: the arm's force and speed limit; the fingers' open opening (per finger), (open, close)
+    # force and speed limit (None: PyBullet's default). The IK solves for `ik_link` placed so that the
+    # tool-centre point sits at `ik_offset` in its frame (None: the IK link is the tool-centre point).
+    arm_force = ARM_FORCE
+    arm_max_velocity = ARM_MAX_VELOCITY
+    finger_open = FINGER_OPEN
     gripper_forces = (GRIPPER_OPEN_FORCE, GRIPPER_CLOSE_FORCE)
     gripper_max_velocity: float | None = None
+    ik_offset: tuple[float, float, float] | None = TCP_OFFSET
+    # Relative actions' target Euler angles wrapped to [-pi, pi] (the same orientation either way;
+    # calvin_env lets them run, and a wrap rounds them).
+    wrap_target = True
+    neutral_joints = NEUTRAL_JOINTS
 
     def __init__(self, client):
         self._p = client
@@ -78,6 +88,7 @@ class PandaRobot:
         self.arm_joints = tuple(joints[name] for name in ARM_JOINT_NAMES)
         self.finger_joints = tuple(joints[name] for name in FINGER_JOINT_NAMES)
         self.hand_link = links[HAND_LINK_NAME]
+        self.ik_link = self.hand_link
         # The null-space IK wants bounds and rest poses for every movable joint (arm, then fingers).
         movable = [
             i
@@ -110,15 +121,23 @@ class PandaRobot:
     def arm_joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
         return self._arm_lower.copy(), self._arm_upper.copy()
 
-    def reset(self, arm_joints=NEUTRAL_JOINTS, gripper_opening: float = 2 * FINGER_OPEN, gripper_action: int = 1):
-        """Put the arm at `arm_joints` (7) and hold it there; the target becomes the measured pose."""
+    def reset(self, arm_joints=None, gripper_opening: float | None = None, gripper_action: int = 1):
+        """Put the arm at `arm_joints` (7; the neutral pose by default) and the fingers at
+        `gripper_opening` (their sum; open by default), and hold them there; the target becomes the
+        measured pose."""
+        arm_joints = self.neutral_joints if arm_joints is None else arm_joints
+        gripper_opening = 2 * self.finger_open if gripper_opening is None else float(gripper_opening)
         for joint, q in zip(self.arm_joints, arm_joints, strict=True):
             self._p.resetJointState(self.uid, joint, float(q))
         for joint in self.finger_joints:
-            self._p.resetJointState(self.uid, joint, float(gripper_opening) / 2)
+            self._p.resetJointState(self.uid, joint, gripper_opening / 2)
         self.gripper_action = 1 if gripper_action > 0 else -1
         self.target_pos, self.target_euler = self.tool_pose()
         self._command_joints(np.asarray(arm_joints, dtype=float))
+        self._hold_fingers(gripper_opening / 2)
+
+    def _hold_fingers(self, opening: float):
+        """The fingers' motors right after a reset: the gripper command's."""
         self._command_gripper()
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +156,8 @@ class PandaRobot:
     def apply_relative(self, action: np.ndarray):
         """Move the target by action[:6] * (0.02 m, 0.05 rad); action[6] > 0 opens the gripper."""
         self.target_pos = self.target_pos + action[:3] * REL_POSITION_STEP
-        self.target_euler = wrap_to_pi(self.target_euler + action[3:6] * REL_ORIENTATION_STEP)
+        euler = self.target_euler + action[3:6] * REL_ORIENTATION_STEP
+        self.target_euler = wrap_to_pi(euler) if self.wrap_target else euler
         self._drive(action[6])
 
     def apply_absolute(self, action: np.ndarray):
@@ -154,11 +174,15 @@ class PandaRobot:
 
     def _solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
         """Arm joints (7) that put the tool-centre point at the pose, clipped to the joint limits."""
-        hand_pos, _ = self._p.multiplyTransforms(tcp_pos, tcp_orn, [-v for v in TCP_OFFSET], (0.0, 0.0, 0.0, 1.0))
+        link_pos = tcp_pos
+        if self.ik_offset is not None:  # (PyBullet's multiplyTransforms rounds to float32)
+            link_pos, _ = self._p.multiplyTransforms(
+                tcp_pos, tcp_orn, [-v for v in self.ik_offset], (0.0, 0.0, 0.0, 1.0)
+            )
         solution = self._p.calculateInverseKinematics(
             self.uid,
-            self.hand_link,
-            hand_pos,
+            self.ik_link,
+            link_pos,
             tcp_orn,
             lowerLimits=self._lower,
             upperLimits=self._upper,
@@ -174,12 +198,12 @@ class PandaRobot:
                 joint,
                 pybullet.POSITION_CONTROL,
                 targetPosition=q,
-                force=ARM_FORCE,
-                maxVelocity=ARM_MAX_VELOCITY,
+                force=self.arm_force,
+                maxVelocity=self.arm_max_velocity,
             )
 
     def _command_gripper(self):
-        opening = FINGER_OPEN if self.gripper_action > 0 else 0.0
+        opening = self.finger_open if self.gripper_action > 0 else 0.0
         force = self.gripper_forces[0] if self.gripper_action > 0 else self.gripper_forces[1]
         self._command_fingers(opening, force)
 
