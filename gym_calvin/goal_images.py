@@ -36,9 +36,16 @@ class GoalRenderer:
     from an episode's first state, then `next_goal` for each (sub)task in turn, each performed from
     where the one before left the scene."""
 
-    def __init__(self, scene: str, renderer: str):
+    def __init__(self, scene: str, renderer: str, calvin_env_path: str | None = None):
         # Free play: the agent's tasks are checked with their own oracles.
-        self._env = CalvinEnv(scene=scene, task=FREE_PLAY, obs_type="state", renderer=renderer, render_mode=None)
+        self._env = CalvinEnv(
+            scene=scene,
+            task=FREE_PLAY,
+            obs_type="state",
+            renderer=renderer,
+            render_mode=None,
+            calvin_env_path=calvin_env_path,
+        )
         self._agent: PlayAgent | None = None
         self._rng: np.random.Generator | None = None
 
@@ -103,7 +110,7 @@ class GoalImages(gym.Wrapper):
         pixels = dict(env.observation_space.spaces.get("pixels", spaces.Dict()).spaces)
         pixels["goal"] = spaces.Box(0, 255, shape=(size, size, 3), dtype=np.uint8)
         self.observation_space = spaces.Dict({**env.observation_space.spaces, "pixels": spaces.Dict(pixels)})
-        self._renderer = GoalRenderer(calvin.scene, calvin.renderer)
+        self._renderer = GoalRenderer(calvin.scene, calvin.renderer, calvin.calvin_env_path)
         self._goals: list[np.ndarray] = []
         self._reached: list[bool] = []
 

@@ -15,6 +15,7 @@ from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.play.generate import CALVIN_D_WINDOWS_PER_FRAME, DEFAULT_EPISODE_LENGTH, generate
 from gym_calvin.sim.assets import SCENES
+from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,8 +50,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--state-only", action="store_true", help="no cameras: state, env state and actions only")
     parser.add_argument("--workers", type=int, default=1, help="processes generating episodes")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --output-root")
+    parser.add_argument("--calvin-env", help="a calvin_env checkout: play in CALVIN's own scene (README)")
     args = parser.parse_args(argv)
     try:
+        if args.calvin_env:
+            use_checkout_for_this_job(args.calvin_env)
         root = generate(
             args.output_root,
             args.repo_id,
@@ -66,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
             workers=args.workers,
             overwrite=args.overwrite,
         )
-    except (ValueError, FileExistsError) as error:
+    except (ValueError, FileExistsError) as error:  # CheckoutError is a ValueError
         parser.error(str(error))
     print(f"wrote {root}")
 

@@ -47,6 +47,7 @@ from gym_calvin.protocol.results import (
     plot_table,
     task_suite_table,
 )
+from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
 from lerobot_mdt.configuration_mdt import GOAL_MODALITIES, MDTConfig
 
 # MDTConfig fields the job's training command sets from its own flags.
@@ -121,6 +122,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--calvin-env",
+        help="a calvin_env checkout: generate play data and evaluate in CALVIN's own scene (README)",
+    )
+    parser.add_argument(
         "--loader",
         choices=("auto", "in_memory", "lerobot"),
         default="auto",
@@ -160,7 +165,8 @@ class JobPaths:
     def of(cls, args: argparse.Namespace) -> JobPaths:
         out = args.output_dir
         cameras = "_cameras" if args.cameras else ""
-        generated = out / f"play_{args.scene}_{args.frames}{cameras}_{args.action_mode}_{args.language_windows}_windows"
+        scene = f"{args.scene}_calvin_scene" if args.calvin_env else args.scene
+        generated = out / f"play_{scene}_{args.frames}{cameras}_{args.action_mode}_{args.language_windows}_windows"
         overrides = "".join(f"_{item.replace('=', '-').replace('/', '-')}" for item in sorted(args.policy_arg))
         data = f"_{args.language_windows}_windows" if args.dataset is None else f"_on_{args.dataset.name}"
         train_dir = out / f"train_{args.preset}_{args.steps}_{args.action_mode}_{args.goal_modalities}{data}{overrides}"
@@ -277,6 +283,8 @@ def format_timings(timings: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.calvin_env:
+        use_checkout_for_this_job(args.calvin_env)  # data generation and lerobot-eval's workers inherit it
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
     paths = JobPaths.of(args)

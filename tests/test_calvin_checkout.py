@@ -152,13 +152,16 @@ def test_lerobot_rollout_runs_chains_in_calvin_mode(checkout, monkeypatch, closi
     assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
 
 
-def test_the_play_agent_refuses_calvin_scenes_with_the_reason(checkout, closing):
+def test_the_play_agent_and_goal_images_act_in_the_checkouts_scene(checkout, closing):
+    from gym_calvin.goal_images import GoalImages
     from gym_calvin.play.agent import PlayAgent
 
     env = make_env(closing, checkout, task="free_play")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="procedural geometry"):
-        PlayAgent(env, np.random.default_rng(0))
+    agent = PlayAgent(env, np.random.default_rng(0))
+    assert agent.env.tabletop.bodies.desk == 5  # CALVIN's table, loaded after the robot, its cylinder and 3 blocks
+    goals = closing(GoalImages(CalvinEnv(obs_type="state", calvin_env_path=str(checkout))))
+    assert goals._renderer._env.calvin_env_path == str(checkout.resolve())
 
 
 def test_blocks_are_first_loaded_where_calvin_env_first_loads_them(checkout):

@@ -44,6 +44,7 @@ from gym_calvin.protocol.scene_states import initial_scene_obs, symbolic_state
 from gym_calvin.protocol.task_specs import TASK_NAMES, task_spec
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim import assets
+from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
 from gym_calvin.sim.state import BLOCK_COLORS
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
@@ -319,7 +320,10 @@ def main(argv=None) -> None:
     parser.add_argument("--scene", choices=assets.SCENES, default="D")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="*", default=list(TASK_NAMES), help="a subset of the 34 tasks")
+    parser.add_argument("--calvin-env", help="a calvin_env checkout: act in CALVIN's own scene")
     args = parser.parse_args(argv)
+    if args.calvin_env:
+        use_checkout_for_this_job(args.calvin_env)
     if args.trials < 1:
         parser.error("--trials must be at least 1")
     for task in args.tasks:

@@ -76,12 +76,6 @@ class SceneQueries:
     clear grasps. Holds the env, the random generator the agent draws from, and the scene's layout."""
 
     def __init__(self, env: CalvinEnv, rng: np.random.Generator):
-        if env.checkout is not None:
-            raise ValueError(
-                "the scripted play agent (play data, goal images) plans with gym_calvin's procedural geometry "
-                f"and cannot act in CALVIN's own scenes (calvin_env_path={env.calvin_env_path!r}) yet; "
-                "build the env without calvin_env_path (and without $CALVIN_ENV_PATH) for it"
-            )
         self.env = env
         self.rng = rng
         self.layout = env.tabletop.layout

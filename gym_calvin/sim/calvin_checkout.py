@@ -50,6 +50,16 @@ def resolve_checkout_path(path: str | os.PathLike | None) -> Path | None:
     return root
 
 
+def use_checkout_for_this_job(path: str | os.PathLike) -> Path:
+    """Make every env this process and its children build use the checkout (sets $CALVIN_ENV_PATH):
+    what the command-line jobs' `--calvin-env` does, so that lerobot-eval's workers inherit it."""
+    root = resolve_checkout_path(path)
+    if root is None:
+        raise CheckoutError("--calvin-env needs a path")
+    os.environ[ENV_VAR] = str(root)
+    return root
+
+
 @dataclass(frozen=True)
 class TableConfig:
     urdf: Path
