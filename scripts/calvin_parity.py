@@ -171,6 +171,8 @@ def measure(root: Path, renderer: str, random_steps: int, seed: int) -> dict:
     figures["random_tcp_m"] = tcp
     still = blocks_moved < MOVED
     figures["random_untouched_blocks_m"] = float(np.max(np.array(untouched)[:, still])) if still.any() else 0.0
+    figures["random_blocks_m"] = float(np.max(untouched))  # touched ones included
+    figures["random_blocks_moved_m"] = float(blocks_moved.max())
     figures["paired_steps_per_s"] = random_steps / seconds
 
     pair.close()
@@ -220,9 +222,9 @@ def record_split(root: Path, split_dir: Path, renderer: str, seed: int) -> None:
     """Two episodes recorded in calvin_env in the layout of CALVIN's dataset (docs/calvin.md): random
     relative actions, then the scripted push, with one language window each."""
     state, _ = get_sequences()[0]
-    start = initial_scene_obs(state, "D", calvin_state_rng(state))
+    # The dataset stores float32: a start state and actions it holds exactly replay exactly.
+    start = initial_scene_obs(state, "D", calvin_state_rng(state)).astype(np.float32).astype(np.float64)
     table_block = next(i for i, color in enumerate(BLOCK_COLORS) if state[f"{color}_block"] == "table")
-    env = make_calvin_env(root, use_egl=renderer == "egl")
     rng = np.random.default_rng(seed)
     random_actions = [np.r_[rng.uniform(-1, 1, 6), 1.0 if rng.random() < 0.5 else -1.0] for _ in range(60)]
     push = push_plan(block_positions(start)[table_block])
@@ -230,10 +232,13 @@ def record_split(root: Path, split_dir: Path, renderer: str, seed: int) -> None:
     split_dir.mkdir(parents=True, exist_ok=True)
     frame_id, bounds = 0, []
     for episode, plan in plans.items():
+        # A new calvin_env per episode: gym_calvin's episodes start in a new world too.
+        env = make_calvin_env(root, use_egl=renderer == "egl")
         obs = env.reset(scene_obs=start)
         first = frame_id
         for step in plan:
             action = step if episode == "random" else toward(obs["robot_obs"][:3], *step)
+            action = action.astype(np.float32).astype(np.float64)
             robot = env.robot  # calvin_env's absolute action: the target pose the relative one leads to
             absolute = np.r_[robot.target_pos + action[:3] * 0.02, robot.target_orn + action[3:6] * 0.05, action[6]]
             np.savez_compressed(
@@ -248,6 +253,8 @@ def record_split(root: Path, split_dir: Path, renderer: str, seed: int) -> None:
             obs, *_ = env.step(action)
             frame_id += 1
         bounds.append((first, frame_id - 1))
+        env.close()
+        env.ownsPhysicsClient = False
     np.save(split_dir / "ep_start_end_ids.npy", np.array(bounds))
     annotations = {
         "language": {"ann": ["move around", "push the block right"], "task": ["random", "push_blue_block_right"]},
@@ -255,13 +262,12 @@ def record_split(root: Path, split_dir: Path, renderer: str, seed: int) -> None:
     }
     (split_dir / "lang_annotations").mkdir(exist_ok=True)
     np.save(split_dir / "lang_annotations" / "auto_lang_ann.npy", annotations, allow_pickle=True)
-    env.close()
-    env.ownsPhysicsClient = False
 
 
 def replay_split(root: Path, split_dir: Path, output_root: Path) -> dict:
     """Convert a recorded split with gym_calvin's converter, then replay each episode's actions in
-    gym_calvin from its first frame: the largest tcp and block distances to the recording."""
+    gym_calvin from its first frame (the scene as stored, the robot in its neutral pose, where the
+    recording's reset put it): the largest tcp and block distances to the recording."""
     from lerobot.datasets import LeRobotDataset
 
     from gym_calvin.data.convert import convert
@@ -276,12 +282,10 @@ def replay_split(root: Path, split_dir: Path, output_root: Path) -> dict:
         begin, end = int(episodes["dataset_from_index"][episode]), int(episodes["dataset_to_index"][episode])
         frames = [dataset.hf_dataset[i] for i in range(begin, end)]
         state = lambda f, key: np.asarray(f[key], dtype=np.float64)  # noqa: E731
-        env.reset(
-            options={
-                "scene_obs": from_rgb_order(state(frames[0], "observation.environment_state"), "D"),
-                "robot_obs": state(frames[0], "observation.state"),
-            }
+        observation, _ = env.reset(
+            options={"scene_obs": from_rgb_order(state(frames[0], "observation.environment_state"), "D")}
         )
+        np.testing.assert_allclose(observation["agent_pos"], state(frames[0], "observation.state"), atol=1e-6)
         tcp, blocks = 0.0, 0.0
         for now, following in zip(frames[:-1], frames[1:], strict=True):
             obs, *_ = env.step(state(now, "action"))
