@@ -34,9 +34,9 @@ from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
-from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, resolve_checkout_path
+from gym_calvin.sim.calvin_checkout import CalvinCheckout, resolve_checkout_path
 from gym_calvin.sim.calvin_scene import CalvinPanda, load_calvin_tabletop
-from gym_calvin.sim.camera import FixedCamera, camera_image
+from gym_calvin.sim.camera import STATIC_CAMERA, FixedCamera, camera_image, camera_settings
 from gym_calvin.sim.orientation import euler_from_rotvec
 from gym_calvin.sim.robot import PandaRobot
 from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene
@@ -53,17 +53,6 @@ LANGUAGE_GOAL_TYPES = ("language", "train_language")
 # their own oracles over long stretches of play).
 FREE_PLAY = "free_play"
 
-# calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
-STATIC_CAMERA = {
-    "size": 200,
-    "fov": 10.0,
-    "near": 0.01,
-    "far": 10.0,
-    "eye": (2.871459, -2.166602, 2.555160),
-    "target": (-0.026242, -0.030233, 0.392000),
-    "up": (0.404140, 0.226298, 0.886262),
-}
-GRIPPER_CAMERA = {"size": 84, "fov": 75.0, "near": 0.01, "far": 2.0}
 
 # Bounds of absolute actions (our design): a box around the reachable part of the desk, down to
 # the floor (the tool goes below the desk top inside the open drawer), and every orientation (a
@@ -90,23 +79,6 @@ def load_world(
     robot = CalvinPanda(client, checkout.robot(scene))
     bodies = load_calvin_tabletop(client, checkout, scene)
     return robot, TabletopScene(client, scene, robot.uid, bodies, deterministic_pairs=False)
-
-
-def camera_settings(checkout: CalvinCheckout | None) -> tuple[dict, dict]:
-    """The static and gripper cameras: calvin_env's, as we store them or as a checkout holds them."""
-    if checkout is None:
-        return STATIC_CAMERA, GRIPPER_CAMERA
-    cameras = []
-    for name in ("static", "gripper"):
-        config = checkout.camera(name)
-        if config.width != config.height:
-            size = f"{config.width}x{config.height}"
-            raise CheckoutError(f"the {name} camera of {checkout.root} must be square, got {size}")
-        camera = {"size": config.width, "fov": config.fov, "near": config.near, "far": config.far}
-        if name == "static":
-            camera.update(eye=config.eye, target=config.target, up=config.up)
-        cameras.append(camera)
-    return cameras[0], cameras[1]
 
 
 class CalvinEnv(gym.Env):

@@ -24,17 +24,16 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 from gym_calvin.env import (
     ACTION_DIM,
     ACTION_MODES,
-    GRIPPER_CAMERA,
     OBS_TYPES,
     RENDERERS,
     ROBOT_OBS_DIM,
-    STATIC_CAMERA,
 )
 from gym_calvin.goal_images import GOAL_TYPES, make_calvin_env
 from gym_calvin.protocol.chains import LONG_HORIZON, max_episode_steps
 from gym_calvin.protocol.results import CHAIN_SUITE, TASK_SUITE
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.assets import SCENES
+from gym_calvin.sim.camera import GRIPPER_CAMERA, STATIC_CAMERA
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
 
 ALL_TASKS = "all_tasks"

@@ -22,8 +22,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gym_calvin.env import FREE_PLAY, LANGUAGE_GOAL_TYPES, STATIC_CAMERA, CalvinEnv
+from gym_calvin.env import FREE_PLAY, LANGUAGE_GOAL_TYPES, CalvinEnv
 from gym_calvin.play.agent import PlayAgent, perform, settle
+from gym_calvin.sim.camera import STATIC_CAMERA
 
 GOAL_TYPES = (*LANGUAGE_GOAL_TYPES, "image")
 GOAL_ATTEMPTS = 3  # agent runs (fresh random motions) before a goal counts as not reached

@@ -4,9 +4,9 @@ import numpy as np
 import pybullet
 import pytest
 
-from gym_calvin.env import STATIC_CAMERA, CalvinEnv
+from gym_calvin.env import CalvinEnv
 from gym_calvin.sim import camera as camera_module
-from gym_calvin.sim.camera import FixedCamera, all_shapes, set_visible
+from gym_calvin.sim.camera import STATIC_CAMERA, FixedCamera, all_shapes, set_visible
 
 
 def scattered_env(scene: str, seed: int, closing, obs_type: str = "pixels_static") -> CalvinEnv:

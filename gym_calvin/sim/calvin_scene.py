@@ -1,11 +1,13 @@
 """CALVIN's own scenes and robot, loaded from a user's calvin_env checkout (`sim.calvin_checkout`).
 
 The bodies are loaded in calvin_env's order (robot, the robot's base cylinder, blocks, table,
-plane), so that body ids, and with them the solver's fixed order of contact pairs, are calvin_env's.
-The robot follows calvin_env's: inverse kinematics on the tcp link with null-space bounds of +-7 for
-every joint, the solution clipped to the configured soft limits, a gear constraint that keeps the
-two fingers symmetric, finger motors limited to 1 m/s, and robot_obs read from the tcp link's
-state as the last physics step left it. docs/calvin.md lists what differs and why.
+plane) and the blocks first where calvin_env first loads them, so that body ids and the
+broadphase's history, which sets the order contacts are solved in, are calvin_env's. The robot
+follows calvin_env's: inverse kinematics on the tcp link with null-space bounds of +-7 for every
+joint, the solution clipped to the configured soft limits, a gear constraint that keeps the two
+fingers symmetric, finger motors limited to 1 m/s, relative targets whose Euler angles are not
+wrapped, and robot_obs read from the tcp link's state as the last physics step left it. From the
+same state and actions the two envs agree exactly (docs/calvin.md, BENCHMARKS.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""A fixed camera whose image is the scene's fixed geometry, rendered once, under the moving bodies.
+"""CALVIN's two cameras (`STATIC_CAMERA`, `GRIPPER_CAMERA`, or a checkout's: `camera_settings`), and a
+fixed camera whose image is the scene's fixed geometry, rendered once, under the moving bodies.
 
 PyBullet's CPU renderer (TinyRenderer) visits every pixel of each front-facing triangle's screen
 box, whether the triangle ends up hidden or not, and skips a shape whose colour has alpha 0. The
@@ -20,7 +21,20 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
+from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError
 from gym_calvin.sim.scene import PhysicsClient
+
+# calvin_env conf/cameras/static.yaml and gripper.yaml (world frame, after the 0.8 scaling).
+STATIC_CAMERA = {
+    "size": 200,
+    "fov": 10.0,
+    "near": 0.01,
+    "far": 10.0,
+    "eye": (2.871459, -2.166602, 2.555160),
+    "target": (-0.026242, -0.030233, 0.392000),
+    "up": (0.404140, 0.226298, 0.886262),
+}
+GRIPPER_CAMERA = {"size": 84, "fov": 75.0, "near": 0.01, "far": 2.0}
 
 LinkIds = Iterable[tuple[int, int]]  # (body, link) pairs, link -1 being a body's base
 
@@ -58,6 +72,23 @@ def fixed_shapes(client, links: LinkIds) -> list[VisualShape]:
 
 def all_shapes(client) -> list[VisualShape]:
     return [s for i in range(client.getNumBodies()) for s in visual_shapes(client, client.getBodyUniqueId(i))]
+
+
+def camera_settings(checkout: CalvinCheckout | None) -> tuple[dict, dict]:
+    """The static and gripper cameras: calvin_env's, as we store them or as a checkout holds them."""
+    if checkout is None:
+        return STATIC_CAMERA, GRIPPER_CAMERA
+    cameras = []
+    for name in ("static", "gripper"):
+        config = checkout.camera(name)
+        if config.width != config.height:
+            size = f"{config.width}x{config.height}"
+            raise CheckoutError(f"the {name} camera of {checkout.root} must be square, got {size}")
+        camera = {"size": config.width, "fov": config.fov, "near": config.near, "far": config.far}
+        if name == "static":
+            camera.update(eye=config.eye, target=config.target, up=config.up)
+        cameras.append(camera)
+    return cameras[0], cameras[1]
 
 
 def camera_image(client, renderer: int, size: int, view, projection) -> tuple[np.ndarray, np.ndarray]:
