@@ -30,3 +30,14 @@ def test_states_images_and_free_motion_match_calvin_env(renderer, tmp_path):
     result = json.loads(out.read_text())
     assert result["failed"] == [], {name: result["figures"][name] for name in result["failed"]}
     assert result["figures"]["push_block_moved_m"] > 0.1  # the scripted push did move the block
+
+
+def test_oracles_agree_with_calvins_tasks_on_random_snapshot_pairs(tmp_path):
+    if importlib.util.find_spec("calvin_env") is None:
+        pytest.skip("calvin_env is not importable in this Python")
+    out = tmp_path / "oracles.json"
+    command = [sys.executable, str(SCRIPT), "--calvin-env", CHECKOUT, "--oracle-pairs", "30000"]
+    subprocess.run([*command, "--json", str(out)], check=False, timeout=1800)
+    figures = json.loads(out.read_text())["figures"]
+    assert figures["oracle_differing_pairs"] == 0, figures
+    assert figures["oracle_pairs_where_calvin_fires"] > 30000  # the pairs do complete tasks
