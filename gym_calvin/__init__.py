@@ -1,4 +1,5 @@
-"""The CALVIN tabletop (Mees et al. 2022) as a Gymnasium env, built from our own procedural assets.
+"""The CALVIN tabletop (Mees et al. 2022) as a Gymnasium env, built from our own procedural assets
+or, with `calvin_env_path`, from CALVIN's own in a user's calvin_env checkout.
 
 Layers, each importing only the ones above it in this list:
 - `gym_calvin.sim`: the simulator (assets with every per-scene fact, robot, scene, the scene-state
