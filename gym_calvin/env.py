@@ -155,7 +155,8 @@ class CalvinEnv(gym.Env):
             load_world=lambda client: load_world(client, scene, checkout)[1].fixed_links(),
         )
         if checkout is not None:
-            # CALVIN's textured meshes are rendered in full: the layered image is checked on ours.
+            # Full renders, so that the images are calvin_env's to the pixel (a layered image can
+            # differ from a full render where two surfaces tie in depth; BENCHMARKS.md).
             self._static_camera.layered = False
         self._build_world()
         self._gripper_projection = self._p.computeProjectionMatrixFOV(
