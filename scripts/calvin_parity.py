@@ -4,8 +4,8 @@ Runs in a Python where calvin_env (with hydra-core and omegaconf) and gym_calvin
 
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer tiny
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer egl --json parity_egl.json
-    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --record /tmp/recorded   # calvin_env
-    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --replay /tmp/recorded   # lerobot
+    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --record recorded   # in calvin_env's Python
+    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --replay recorded   # in ours
 
 Both envs are built for scene D with calvin_env's longer-finger Panda and its static and gripper
 cameras, reset to the physical start state of evaluation chain 0, and compared:
