@@ -96,8 +96,6 @@ class RobotConfig:
     max_velocity: float
     lower_limits: tuple[float, ...]  # soft limits the IK solution is clipped to
     upper_limits: tuple[float, ...]
-    max_rel_pos: float
-    max_rel_orn: float
 
 
 @dataclass(frozen=True)
@@ -117,12 +115,14 @@ def _tuple(values) -> tuple[float, ...]:
 
 
 class CalvinCheckout:
-    """The files of one calvin_env checkout; every accessor names the file it could not read."""
+    """The files of one calvin_env checkout; every accessor names the file it could not read. Each
+    YAML file is parsed once (an env reads them again at every reset, when it rebuilds its world)."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root).expanduser().resolve()
         if not self.root.is_dir():
             raise CheckoutError(f"calvin_env checkout {str(root)!r} is not a directory")
+        self._parsed: dict[str, dict] = {}
 
     def file(self, relative: str) -> Path:
         path = self.root / relative
@@ -131,6 +131,11 @@ class CalvinCheckout:
         return path
 
     def _yaml(self, relative: str) -> dict:
+        if relative not in self._parsed:
+            self._parsed[relative] = self._parse(relative)
+        return self._parsed[relative]
+
+    def _parse(self, relative: str) -> dict:
         path = self.file(relative)
         try:
             data = yaml.safe_load(path.read_text())
@@ -243,8 +248,6 @@ class CalvinCheckout:
             max_velocity=float(get("max_velocity")),
             lower_limits=_tuple(get("lower_joint_limits")),
             upper_limits=_tuple(get("upper_joint_limits")),
-            max_rel_pos=float(merged.get("max_rel_pos", 0.02)),  # calvin_env Robot's defaults
-            max_rel_orn=float(merged.get("max_rel_orn", 0.05)),
         )
 
     def camera(self, name: str) -> CameraConfig:

@@ -16,7 +16,7 @@ import numpy as np
 import pybullet
 from gymnasium.utils import seeding
 
-from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError, RobotConfig
+from gym_calvin.sim.calvin_checkout import BlockConfig, CalvinCheckout, CheckoutError, RobotConfig
 from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
 from gym_calvin.sim.scene import TabletopBodies, joints_by_name, links_by_name
 from gym_calvin.sim.state import BUTTON, DESK, DRAWER, SHELF, SLIDE_DOOR, SWITCH
@@ -91,14 +91,13 @@ class CalvinPanda(PandaRobot):
 
     def _configure_limits(self, movable_info: list) -> None:
         config = self.config
-        names = {i: self._p.getJointInfo(self.uid, i)[1].decode() for i in range(self._p.getNumJoints(self.uid))}
         expected = dict(
             zip(config.arm_joint_ids + config.gripper_joint_ids, ARM_JOINT_NAMES + FINGER_JOINT_NAMES, strict=True)
         )
-        wrong = {i: name for i, name in expected.items() if names.get(i) != name}
+        wrong = {i: name for i, name in expected.items() if self._joints.get(name) != i}
         if wrong:
             raise CheckoutError(f"{config.urdf}: the robot YAML's joint ids do not name the joints {wrong}")
-        if config.tcp_link_id not in names or GRIPPER_CAMERA_LINK not in self._links:
+        if config.tcp_link_id not in self._links.values() or GRIPPER_CAMERA_LINK not in self._links:
             raise CheckoutError(
                 f"{config.urdf} lacks the tcp link (id {config.tcp_link_id}) or the link {GRIPPER_CAMERA_LINK!r}"
             )
@@ -127,17 +126,19 @@ class CalvinPanda(PandaRobot):
         return state[0], state[1]
 
 
-def block_load_poses(checkout: CalvinCheckout, scene: str) -> list[tuple[np.ndarray, tuple]]:
+def block_load_poses(
+    checkout: CalvinCheckout, scene: str, blocks: tuple[BlockConfig, ...] | None = None
+) -> list[tuple[np.ndarray, tuple]]:
     """Where calvin_env first loads its blocks, before any reset: each in turn takes its configured
     position, or draws a surface ("any") and a position uniform in that surface's box, then its
     configured orientation or a yaw uniform in [-pi, pi], from the env's generator (Gymnasium's
     `np_random(seed)`, which is gym's). The broadphase keeps the order in which it first found
     contact pairs, and with it the solver's order: loading the blocks elsewhere changes how
-    contacts resolve later on."""
+    contacts resolve later on. `blocks`: `checkout.blocks(scene)` when the caller has them."""
     rng, _ = seeding.np_random(checkout.env_seed())
     surfaces = checkout.surfaces(scene)
     poses = []
-    for block in checkout.blocks(scene):
+    for block in checkout.blocks(scene) if blocks is None else blocks:
         position = block.initial_pos
         if isinstance(position, str):
             surface = rng.choice(list(surfaces)) if position == "any" else position
@@ -150,10 +151,11 @@ def block_load_poses(checkout: CalvinCheckout, scene: str) -> list[tuple[np.ndar
 def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> TabletopBodies:
     """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
     table = checkout.table(scene)
-    poses = block_load_poses(checkout, scene)
+    configs = checkout.blocks(scene)
+    poses = block_load_poses(checkout, scene, configs)
     blocks = {
         block.color: load_urdf(client, block.urdf, position, orientation, globalScaling=table.scaling)
-        for block, (position, orientation) in zip(checkout.blocks(scene), poses, strict=True)
+        for block, (position, orientation) in zip(configs, poses, strict=True)
     }
     orientation = client.getQuaternionFromEuler(table.orientation)
     desk = load_urdf(client, table.urdf, table.position, orientation, globalScaling=table.scaling)

@@ -84,7 +84,7 @@ class PandaRobot:
         self.uid = self._load_body()
         joints = {client.getJointInfo(self.uid, i)[1].decode(): i for i in range(client.getNumJoints(self.uid))}
         links = {client.getJointInfo(self.uid, i)[12].decode(): i for i in range(client.getNumJoints(self.uid))}
-        self._links = links
+        self._joints, self._links = joints, links
         self.arm_joints = tuple(joints[name] for name in ARM_JOINT_NAMES)
         self.finger_joints = tuple(joints[name] for name in FINGER_JOINT_NAMES)
         self.hand_link = links[HAND_LINK_NAME]
