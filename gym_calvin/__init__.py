@@ -13,10 +13,11 @@ Layers, each importing only the ones above it in this list:
 - `gym_calvin.goal_images` and `gym_calvin.env_config`: goal images as a wrapper, and LeRobot's
   `calvin` env type.
 
-Importing the package registers the gym ids `gym_calvin/long_horizon` and `gym_calvin/<task>` for
-each of CALVIN's 34 tasks (`gym.make(id, goal_type="image")` adds goal images) and imports nothing
-heavier than the protocol; importing `gym_calvin.env_config` registers LeRobot's `calvin` env type
-(`lerobot_policy_mdt`, the module LeRobot's plugin discovery imports, does).
+Importing the package registers the gym ids `gym_calvin/long_horizon-v0` and `gym_calvin/<task>-v0`
+for each of CALVIN's 34 tasks (`gym.make(id, goal_type="image")` adds goal images; Gymnasium makes
+the latest version for an unversioned id, `gym_calvin/<task>`, with a warning) and imports nothing heavier than the
+protocol; importing `gym_calvin.env_config` registers LeRobot's `calvin` env type
+(`lerobot_env_calvin`, the module LeRobot's plugin discovery imports, does).
 """
 
 import gymnasium as gym
@@ -24,12 +25,20 @@ import gymnasium as gym
 from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences, max_episode_steps
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
-__all__ = ["LONG_HORIZON", "TASK_NAMES", "chain_index", "get_sequences", "max_episode_steps"]
+__all__ = ["ENV_VERSION", "LONG_HORIZON", "TASK_NAMES", "chain_index", "get_sequences", "gym_id", "max_episode_steps"]
+
+ENV_VERSION = 0  # the ids' -vN: grows when a change alters what an episode of the same id does
+
+
+def gym_id(task: str) -> str:
+    """The versioned gym id of `task` (long_horizon or one of TASK_NAMES)."""
+    return f"gym_calvin/{task}-v{ENV_VERSION}"
+
 
 for _task in (LONG_HORIZON, *TASK_NAMES):
-    if f"gym_calvin/{_task}" not in gym.registry:
+    if gym_id(_task) not in gym.registry:
         gym.register(
-            id=f"gym_calvin/{_task}",
+            id=gym_id(_task),
             entry_point="gym_calvin.goal_images:make_calvin_env",
             max_episode_steps=max_episode_steps(_task),
             kwargs={"task": _task},

@@ -68,6 +68,16 @@ def _check_choice(name: str, value: str, choices) -> None:
         raise ValueError(f"Unknown {name} {value!r}; valid values: {', '.join(choices)}")
 
 
+def check_settings(scene: str, obs_type: str, action_mode: str, renderer: str, render_size: int) -> None:
+    """The checks of the env's settings, shared by `CalvinEnv` and LeRobot's `CalvinEnvConfig`."""
+    _check_choice("scene", scene, SCENES)
+    _check_choice("obs_type", obs_type, OBS_TYPES)
+    _check_choice("action_mode", action_mode, ACTION_MODES)
+    _check_choice("renderer", renderer, RENDERERS)
+    if not isinstance(render_size, int) or render_size < 1:
+        raise ValueError(f"render_size must be a positive int (pixels), got {render_size!r}")
+
+
 def load_world(
     client: PhysicsClient, scene: str, checkout: CalvinCheckout | None = None
 ) -> tuple[PandaRobot, TabletopScene]:
@@ -118,16 +128,11 @@ class CalvinEnv(gym.Env):
         render_size: int = STATIC_CAMERA["size"],
         calvin_env_path: str | None = None,
     ):
-        _check_choice("scene", scene, SCENES)
+        check_settings(scene, obs_type, action_mode, renderer, render_size)
         _check_choice("task", task, (LONG_HORIZON, FREE_PLAY, *TASK_NAMES))
-        _check_choice("obs_type", obs_type, OBS_TYPES)
-        _check_choice("action_mode", action_mode, ACTION_MODES)
-        _check_choice("renderer", renderer, RENDERERS)
         _check_choice("goal_type", goal_type, LANGUAGE_GOAL_TYPES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, self.metadata["render_modes"])
-        if not isinstance(render_size, int) or render_size < 1:
-            raise ValueError(f"render_size must be a positive int (pixels), got {render_size!r}")
         self.render_size = render_size
         self.scene = scene
         self.task = task

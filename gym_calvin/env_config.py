@@ -18,21 +18,15 @@ import gymnasium as gym
 import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from gym_calvin.env import (
-    ACTION_DIM,
-    ACTION_MODES,
-    OBS_TYPES,
-    RENDERERS,
-    ROBOT_OBS_DIM,
-)
+from gym_calvin import gym_id
+from gym_calvin.env import ACTION_DIM, ROBOT_OBS_DIM, check_settings
 from gym_calvin.goal_images import GOAL_TYPES, make_calvin_env
+from gym_calvin.lerobot_compat import LazyAsyncVectorEnv, config_errors, freeze_after_episode_end
 from gym_calvin.protocol.chains import LONG_HORIZON, max_episode_steps
 from gym_calvin.protocol.results import CHAIN_SUITE, TASK_SUITE
 from gym_calvin.protocol.task_specs import TASK_NAMES
-from gym_calvin.sim.assets import SCENES
 from gym_calvin.sim.camera import GRIPPER_CAMERA, STATIC_CAMERA
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
 
@@ -115,19 +109,8 @@ class CalvinEnvConfig(EnvConfig):
     )
 
     def __post_init__(self):
-        if self.task != LONG_HORIZON:
-            parse_tasks(self.task)
-        for name, value, choices in (
-            ("goal_type", self.goal_type, GOAL_TYPES),
-            ("scene", self.scene, SCENES),
-            ("obs_type", self.obs_type, OBS_TYPES),
-            ("action_mode", self.action_mode, ACTION_MODES),
-            ("renderer", self.renderer, RENDERERS),
-        ):
-            if value not in choices:
-                raise ValueError(f"Unknown calvin env {name} {value!r}; valid values: {', '.join(choices)}")
-        if not isinstance(self.render_size, int) or self.render_size < 1:
-            raise ValueError(f"calvin env render_size must be a positive int (pixels), got {self.render_size!r}")
+        with config_errors("CalvinEnvConfig"):
+            self._check()
         if self.episode_length is None:
             self.episode_length = max_episode_steps(self.task)
         if self.joined_state:
@@ -146,6 +129,13 @@ class CalvinEnvConfig(EnvConfig):
             size = STATIC_CAMERA["size"]
             self.features["pixels/goal"] = PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3))
             self.features_map["pixels/goal"] = f"{OBS_IMAGES}.goal"
+
+    def _check(self) -> None:
+        if self.task != LONG_HORIZON:
+            parse_tasks(self.task)
+        if self.goal_type not in GOAL_TYPES:
+            raise ValueError(f"Unknown goal_type {self.goal_type!r}; valid values: {', '.join(GOAL_TYPES)}")
+        check_settings(self.scene, self.obs_type, self.action_mode, self.renderer, self.render_size)
 
     @property
     def tasks(self) -> tuple[str, ...]:
@@ -185,9 +175,9 @@ class CalvinEnvConfig(EnvConfig):
     def _vector_env(self, task: str, n_envs: int, spaces: tuple | None):
         """Sync, or lazily started async (`spaces` given) vector env of `n_envs` copies of `task`."""
         kwargs = {"disable_env_checker": self.disable_env_checker, **self.gym_kwargs}
-        make_env = functools.partial(_make_env, f"gym_calvin/{task}", kwargs, self.joined_state)
+        make_env = functools.partial(_make_env, gym_id(task), kwargs, self.joined_state)
         if spaces is not None:
-            return _LazyAsyncVectorEnv([make_env] * n_envs, *spaces)
+            return LazyAsyncVectorEnv([make_env] * n_envs, *spaces)
         return gym.vector.SyncVectorEnv(
             [freeze_after_episode_end(make_env) for _ in range(n_envs)],
             autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP,

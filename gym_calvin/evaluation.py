@@ -16,14 +16,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from gym_calvin.env_config import ALL_TASKS  # noqa: E402
-from gym_calvin.protocol.chains import LONG_HORIZON  # noqa: E402
-from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table  # noqa: E402
+from gym_calvin.env_config import ALL_TASKS
+from gym_calvin.protocol.chains import LONG_HORIZON
+from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
 
 BIN = Path(sys.executable).parent  # the environment's console scripts (lerobot-train, lerobot-eval)
 
@@ -181,7 +176,10 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     x = [row["minutes"] if use_minutes else row["step"] for row in curve]
     xlabel = "training minutes" if use_minutes else "training step"
     has_tasks = all("task_mean" in row for row in curve)
-    fig, axes = plt.subplots(1, 2 if has_tasks else 1, figsize=(9 if has_tasks else 4.5, 3.5), squeeze=False)
+    from matplotlib.figure import Figure  # a figure without pyplot: no backend chosen for the caller
+
+    fig = Figure(figsize=(9 if has_tasks else 4.5, 3.5))
+    axes = fig.subplots(1, 2 if has_tasks else 1, squeeze=False)
     chains = sorted({row["chains"] for row in curve})
     left = axes[0, 0]
     left.plot(x, [row["avg_len"] for row in curve], marker="o")
@@ -203,4 +201,3 @@ def plot_curve(curve: list[dict], path: Path) -> None:
         )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

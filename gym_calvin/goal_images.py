@@ -9,7 +9,7 @@ rendered at the first step at which the task's oracle fires, the frame that ends
 in play data. `info["goal_reached"]` is False where the agent did not reach the goal and the image
 shows where it got to. `task_description` is "" (the goal is the image).
 
-`make_calvin_env` is what the gym ids run: `gym.make("gym_calvin/<task>", goal_type="image")` gets
+`make_calvin_env` is what the gym ids run: `gym.make("gym_calvin/<task>-v0", goal_type="image")` gets
 the wrapped env, other goal types the bare one.
 """
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, fields
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
+from gym_calvin.lerobot_compat import config_errors
+
 from .goals import GOAL_SAMPLINGS
 
 # Paper and code alike (docs/mdt.md): dropout on attention 0.3, residual 0.1, MLP 0.05.
@@ -266,8 +268,9 @@ class MDTConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        self.apply_preset()
-        self._validate()
+        with config_errors("MDTConfig"):
+            self.apply_preset()
+            self._validate()
         if self.repo_id and not self.push_to_hub:
             logging.warning(
                 "MDTConfig: repo_id %r is set but push_to_hub is False, so the trained policy will not be "

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Set up a fresh machine: Python 3.12 in .venv at the repository root, the project (editable) with its
-# test extra, and FFmpeg's shared libraries for torchcodec. Safe to re-run; it only adds what is missing.
+# Set up a fresh machine: Python 3.12 in .venv at the repository root, both distributions of the
+# repository (editable): lerobot_env_calvin and lerobot_policy_mdt with its test extra, and FFmpeg's
+# shared libraries for torchcodec. Safe to re-run; it only adds what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -48,7 +49,7 @@ fi
 # setuptools' note that an editable install can be shadowed by same-named folders says nothing a
 # user of this repository can act on: keep it out of the first command's output.
 PYTHONWARNINGS="ignore:Editable installation" \
-  .venv/bin/python -m pip install --quiet --find-links "$wheels" -e '.[test]'
+  .venv/bin/python -m pip install --quiet --find-links "$wheels" -e distributions/lerobot_env_calvin -e '.[test]'
 # A newer pybullet than the kept wheel may have come from PyPI, built without NumPy: build that one.
 if ! .venv/bin/python -c 'import sys, pybullet; sys.exit(not pybullet.isNumpyEnabled())' 2>/dev/null; then
   version=$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("pybullet"))')

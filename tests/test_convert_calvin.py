@@ -1,12 +1,12 @@
-"""scripts/convert_calvin.py on a small split written in CALVIN's exact on-disk format."""
+"""The converter (`calvin-convert`, `gym_calvin.data.cli`) on a small split written in CALVIN's exact on-disk format."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
-from script_loader import load_script
 
+from gym_calvin.data import cli as convert_calvin_cli
 from gym_calvin.data import convert as convert_calvin
 from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
@@ -39,9 +39,6 @@ WINDOWS = [
     (25, 29, "rotate_blue_block_right", "turn the blue block right"),
 ]
 IMAGE_TOLERANCE = 3 / 255  # mean absolute error allowed after H.264 at CRF 18
-
-
-convert_calvin_cli = load_script("convert_calvin")
 
 
 def calvin_image(frame_id: int, height: int, width: int) -> np.ndarray:

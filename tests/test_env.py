@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 from gym_calvin import env as env_module
 from gym_calvin.env import FREE_PLAY, CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
+from gym_calvin.lerobot_compat import ConfigError
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.scene_states import calvin_state_rng, initial_scene_obs
@@ -211,7 +212,7 @@ def test_unknown_names_raise_errors_that_list_the_valid_ones():
         CalvinEnv(obs_type="rgb")
     with pytest.raises(ValueError, match="tiny"):
         CalvinEnv(renderer="vulkan")
-    with pytest.raises(ValueError, match="open_drawer"):
+    with pytest.raises(ConfigError, match="open_drawer"):
         CalvinEnvConfig(task="open_the_fridge")
 
 
@@ -224,14 +225,14 @@ def test_bad_reset_states_raise(state_env):
 
 @pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos"])
 def test_check_env_passes(obs_type, closing):
-    env = closing(gym.make("gym_calvin/turn_on_led", obs_type=obs_type))
+    env = closing(gym.make("gym_calvin/turn_on_led-v0", obs_type=obs_type))
     check_env(env.unwrapped)
 
 
 @pytest.mark.parametrize("task", [LONG_HORIZON, *TASK_NAMES])
 def test_every_gym_id_passes_check_env(task, closing):
     """Tasks that start with a block in the hand included: a reset does not depend on the episode before."""
-    env = closing(gym.make(f"gym_calvin/{task}", obs_type="state"))
+    env = closing(gym.make(f"gym_calvin/{task}-v0", obs_type="state"))
     check_env(env.unwrapped, skip_render_check=True)
 
 
@@ -277,15 +278,15 @@ def test_train_language_goals_give_our_paraphrase_instead_of_the_evaluation_sent
     config = CalvinEnvConfig(task="open_drawer", obs_type="state", goal_type="train_language")
     assert config.gym_kwargs["goal_type"] == "train_language"
     assert "pixels/goal" not in config.features
-    with pytest.raises(ValueError, match="goal_type"):
+    with pytest.raises(ConfigError, match="goal_type"):
         CalvinEnvConfig(goal_type="sentences")
 
 
 def test_gym_ids_are_registered_with_time_limits(closing):
     for task in (LONG_HORIZON, *TASK_NAMES):
-        spec = gym.spec(f"gym_calvin/{task}")
+        spec = gym.spec(f"gym_calvin/{task}-v0")
         assert spec.max_episode_steps == (5 * SUBTASK_MAX_STEPS if task == LONG_HORIZON else SUBTASK_MAX_STEPS)
-    env = closing(gym.make("gym_calvin/turn_on_led", obs_type="state"))
+    env = closing(gym.make("gym_calvin/turn_on_led-v0", obs_type="state"))
     env.reset(seed=0)
     assert env.unwrapped.task_description == EVAL_SENTENCES["turn_on_led"]
     assert env.unwrapped.scene_state().led == 0, "turn_on_led starts with the LED off"
@@ -419,3 +420,9 @@ def test_env_config_features_and_parallel_envs(closing):
     assert vec.call("_max_episode_steps") == (SUBTASK_MAX_STEPS, SUBTASK_MAX_STEPS)
     obs, reward, *_ = vec.step(np.tile(STILL, (2, 1)))
     assert reward.shape == (2,)
+
+
+def test_unversioned_gym_ids_make_the_latest_version_with_a_warning(closing):
+    with pytest.warns(UserWarning, match="latest versioned environment `gym_calvin/turn_on_led-v0`"):
+        env = closing(gym.make("gym_calvin/turn_on_led", obs_type="state"))
+    assert env.spec.id == "gym_calvin/turn_on_led-v0" and env.unwrapped.task == "turn_on_led"

@@ -13,6 +13,7 @@ from gym_calvin import env as env_module
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig, parse_tasks
 from gym_calvin.goal_images import GoalImages
+from gym_calvin.lerobot_compat import ConfigError
 from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES
 from gym_calvin.protocol.results import calvin_table
@@ -84,7 +85,7 @@ def test_the_env_configs_render_size_reaches_the_envs_video_frames(closing):
     vec = closing(envs["calvin_tasks"][TASK_NAMES.index("open_drawer")])
     vec.reset(seed=[0])
     assert vec.call("render")[0].shape == (48, 48, 3)
-    with pytest.raises(ValueError, match="render_size"):
+    with pytest.raises(ConfigError, match="render_size"):
         CalvinEnvConfig(task="open_drawer", render_size=-1)
 
 
@@ -110,7 +111,7 @@ def test_all_tasks_suite_builds_one_env_per_task_with_its_instruction():
     assert parse_tasks("all_tasks") == TASK_NAMES
     assert parse_tasks(" open_drawer, close_drawer ") == ("open_drawer", "close_drawer")
     for bad, message in (("open_drawer,fly", "bad names: \\['fly'\\]"), ("open_drawer,open_drawer", "twice")):
-        with pytest.raises(ValueError, match=message):
+        with pytest.raises(ConfigError, match=message):
             CalvinEnvConfig(task=bad)
     config = CalvinEnvConfig(task="all_tasks", obs_type="state")
     assert config.episode_length == 360
@@ -180,16 +181,16 @@ def test_chain_goal_image_switches_with_the_subtask_and_is_rendered_when_it_star
 
 
 def test_bad_goal_type_is_named():
-    with pytest.raises(ValueError, match="goal_type 'video'"):
+    with pytest.raises(ConfigError, match="goal_type 'video'"):
         CalvinEnvConfig(goal_type="video")
     with pytest.raises(ValueError, match="goal_type 'video'"):
         CalvinEnv(task="open_drawer", goal_type="video")
     with pytest.raises(ValueError, match="goal_type 'video'"):
-        gym.make("gym_calvin/open_drawer", goal_type="video")
+        gym.make("gym_calvin/open_drawer-v0", goal_type="video")
 
 
 def test_gym_make_with_image_goals_wraps_the_env(closing):
-    env = closing(gym.make("gym_calvin/open_drawer", obs_type="state", goal_type="image"))
+    env = closing(gym.make("gym_calvin/open_drawer-v0", obs_type="state", goal_type="image"))
     assert isinstance(env.unwrapped, CalvinEnv) and env.unwrapped.goal_type == "language"
     assert set(env.observation_space["pixels"].spaces) == {"goal"}
     assert env.get_wrapper_attr("task_description") == ""

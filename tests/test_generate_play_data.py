@@ -1,4 +1,5 @@
-"""scripts/generate_play_data.py: short state-only and camera runs load as LeRobot datasets."""
+"""The play-data command (`calvin-play-data`, `gym_calvin.play.cli`): short state-only and camera runs
+load as LeRobot datasets."""
 
 from collections import Counter
 from pathlib import Path
@@ -6,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lerobot.datasets import LeRobotDataset
-from script_loader import load_script
 
 from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
@@ -28,7 +28,9 @@ from gym_calvin.protocol.task_specs import TASK_NAMES
 
 @pytest.fixture(scope="module")
 def script():
-    return load_script("generate_play_data")
+    from gym_calvin.play import cli
+
+    return cli
 
 
 @pytest.fixture

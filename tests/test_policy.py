@@ -12,6 +12,7 @@ import torch
 from lerobot.processor import PolicyProcessorPipeline
 from policy_helpers import GRIPPER, STATIC, features, raw_batch, tiny_config, tiny_policy
 
+from gym_calvin.lerobot_compat import ConfigError
 from lerobot_mdt import PRESETS, MDTConfig, MDTPolicy
 from lerobot_mdt.model_mdt import MDTModel
 
@@ -59,9 +60,9 @@ def test_published_presets_keep_the_papers_dropouts_and_the_cpu_preset_drops_the
 
 
 def test_unknown_preset_and_bad_choices_are_named():
-    with pytest.raises(ValueError, match="paper_d"):
+    with pytest.raises(ConfigError, match="paper_d"):
         MDTConfig(preset="papr_d")
-    with pytest.raises(ValueError, match="sampler"):
+    with pytest.raises(ConfigError, match="sampler"):
         MDTConfig(sampler="dpm++")
 
 
@@ -107,7 +108,7 @@ def test_a_clip_camera_encoder_gives_one_token_per_camera():
 
 
 def test_resnet_goal_images_without_a_resnet_camera_encoder_are_refused():
-    with pytest.raises(ValueError, match="goal_image_encoder='resnet18'.*vision_encoder='resnet18'"):
+    with pytest.raises(ConfigError, match="goal_image_encoder='resnet18'.*vision_encoder='resnet18'"):
         tiny_config("code_mdt", vision_encoder="clip", goal_image_encoder="resnet18")
 
 
@@ -350,7 +351,7 @@ def test_image_goal_fraction_keeps_the_passes_weights_and_the_per_sample_losses(
 
 @pytest.mark.parametrize("fraction", [0.0, -0.5, 1.5])
 def test_image_goal_fraction_outside_zero_one_is_refused(fraction):
-    with pytest.raises(ValueError, match="image_goal_fraction"):
+    with pytest.raises(ConfigError, match="image_goal_fraction"):
         tiny_config("cpu", image_goal_fraction=fraction)
 
 

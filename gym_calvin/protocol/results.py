@@ -187,15 +187,13 @@ def format_task_table(table: dict) -> str:
 
 def plot_table(table: dict, path: str | Path) -> None:
     """A PNG bar plot: SR(1..5) for a chain table, and the per-task success rates."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # a figure without pyplot: no backend chosen for the caller
 
     per_task = table["per_task"]
     chains = "success_rates" in table
     n_plots = 2 if chains else 1
-    fig, axes = plt.subplots(1, n_plots, figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))), squeeze=False)
+    fig = Figure(figsize=(6 * n_plots, max(4.0, 0.22 * len(per_task))))
+    axes = fig.subplots(1, n_plots, squeeze=False)
     if chains:
         ax = axes[0, 0]
         ks = list(range(1, CHAIN_LENGTH + 1))
@@ -217,7 +215,6 @@ def plot_table(table: dict, path: str | Path) -> None:
     ax.tick_params(axis="y", labelsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -1,0 +1,54 @@
+"""The LeRobot internals the project leans on still have the shape it uses, and config errors reach
+the terminal through LeRobot's real CLIs."""
+
+from __future__ import annotations
+
+import inspect
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gym_calvin.lerobot_compat import ConfigError, LazyAsyncVectorEnv, config_errors, freeze_after_episode_end
+
+BIN = Path(sys.executable).parent
+
+
+def test_lerobot_internals_keep_the_signatures_we_call():
+    lazy = inspect.signature(LazyAsyncVectorEnv.__init__).parameters
+    assert list(lazy)[:5] == ["self", "env_fns", "observation_space", "action_space", "metadata"]
+    assert list(inspect.signature(freeze_after_episode_end).parameters) == ["env_fn"]
+    from lerobot.scripts import lerobot_train  # lerobot_mdt.train_in_memory wraps this function
+
+    assert list(inspect.signature(lerobot_train.make_train_eval_datasets).parameters) == ["cfg"]
+
+
+def test_config_errors_name_the_config_once():
+    with pytest.raises(ConfigError, match=r"^CalvinEnvConfig: bad scene$"):
+        with config_errors("CalvinEnvConfig"):
+            raise ValueError("bad scene")
+    with pytest.raises(ConfigError, match=r"^MDTConfig.x is wrong$"):
+        with config_errors("MDTConfig"):
+            raise TypeError("MDTConfig.x is wrong")
+    assert not issubclass(ConfigError, (ValueError, TypeError)), "draccus would swallow its message"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--policy.type=mdt", "--policy.preset=paper-d"], "Unknown MDT preset 'paper-d'; valid presets: "),
+        (["--policy.type=mdt", "--policy.vision_encoder=vit"], "vision_encoder='vit' is not one of"),
+        (["--policy.type=act", "--env.type=calvin", "--env.scene=E"], "Unknown scene 'E'; valid values: A, B, C, D"),
+    ],
+)
+def test_bad_settings_reach_the_terminal_of_lerobot_train(tmp_path, args, message):
+    out = subprocess.run(
+        [str(BIN / "lerobot-train"), *args, "--dataset.repo_id=local/none"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode != 0
+    assert message in out.stderr, out.stderr[-2000:]
