@@ -10,13 +10,11 @@ Goal images ("pixels"/"goal") are added by the `gym_calvin.goal_images.GoalImage
 `gym.make(..., goal_type="image")` and the LeRobot env config apply; this module knows only
 language goals.
 
-Action (7): relative (default) `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by
-0.02 m / 0.05 rad and added to an internal target pose that starts at the measured tool pose;
-or absolute `[x, y, z, roll, pitch, yaw, gripper]` (CALVIN's `actions`: the target pose itself),
-or "absolute_rotvec" `[x, y, z, rx, ry, rz, gripper]`, the same target with its orientation as the
-rotation vector from the neutral tool orientation (`gym_calvin.sim.orientation`: continuous where
-Euler angles wrap at +-pi, the form to learn absolute targets in). Values outside the action space
-are clipped to it; the gripper opens for a positive value and closes otherwise.
+Action (7), in one of the modes of `gym_calvin.sim.action_modes`: relative (default)
+`[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [-1, 1], scaled by 0.02 m / 0.05 rad and added to an
+internal target pose that starts at the measured tool pose; absolute (CALVIN's `actions`: the target
+pose itself); or "absolute_rotvec", that target with its orientation as a rotation vector. Values
+outside the action space are clipped to it; the gripper opens for a positive value and closes otherwise.
 """
 
 from __future__ import annotations
@@ -33,20 +31,18 @@ from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_in
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
+from gym_calvin.sim.action_modes import ACTION_DIM, get_action_mode
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, resolve_checkout_path
 from gym_calvin.sim.calvin_scene import CalvinPanda, load_calvin_tabletop
 from gym_calvin.sim.camera import STATIC_CAMERA, FixedCamera, camera_image, camera_settings
-from gym_calvin.sim.orientation import euler_from_rotvec
 from gym_calvin.sim.robot import PandaRobot
 from gym_calvin.sim.scene import CONTROL_HZ, SUBSTEPS, PhysicsClient, TabletopScene
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM, to_rgb_order
 from gym_calvin.sim.state import SceneState
 
 ROBOT_OBS_DIM = 15
-ACTION_DIM = 7
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
-ACTION_MODES = ("relative", "absolute", "absolute_rotvec")
 RENDERERS = ("tiny", "egl")
 LANGUAGE_GOAL_TYPES = ("language", "train_language")
 # No task: the episode never ends and earns no reward (the play agent and the goal renderer run
@@ -54,11 +50,6 @@ LANGUAGE_GOAL_TYPES = ("language", "train_language")
 FREE_PLAY = "free_play"
 
 
-# Bounds of absolute actions (our design): a box around the reachable part of the desk, down to
-# the floor (the tool goes below the desk top inside the open drawer), and every orientation (a
-# rotation vector's components lie in [-pi, pi] as Euler angles do).
-ABSOLUTE_LOW = np.array([-0.6, -0.7, 0.0, -np.pi, -np.pi, -np.pi, -1.0], dtype=np.float32)
-ABSOLUTE_HIGH = np.array([0.6, 0.4, 1.0, np.pi, np.pi, np.pi, 1.0], dtype=np.float32)
 # Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
 GRASPED_BLOCK_OPENING = BLOCK_HEIGHT
 
@@ -72,7 +63,7 @@ def check_settings(scene: str, obs_type: str, action_mode: str, renderer: str, r
     """The checks of the env's settings, shared by `CalvinEnv` and LeRobot's `CalvinEnvConfig`."""
     _check_choice("scene", scene, SCENES)
     _check_choice("obs_type", obs_type, OBS_TYPES)
-    _check_choice("action_mode", action_mode, ACTION_MODES)
+    get_action_mode(action_mode)
     _check_choice("renderer", renderer, RENDERERS)
     if not isinstance(render_size, int) or render_size < 1:
         raise ValueError(f"render_size must be a positive int (pixels), got {render_size!r}")
@@ -94,21 +85,52 @@ def load_world(
 class CalvinEnv(gym.Env):
     """CALVIN's tabletop with a Panda, in scene A, B, C or D.
 
-    task: "long_horizon" (one episode is one of CALVIN's 1000 evaluation chains, reward +1 per
-    completed subtask, terminated after 5 successes or when a subtask runs out of its 360 steps;
-    `info["is_success"]` when all 5 succeed) or one of the 34 task names (a random start state in
-    which the task applies, reward 1 and termination when done, at most 360 steps), or
-    "free_play" (no task, no end; without "scene_obs" it starts in one of CALVIN's start states).
-    Stepping after the episode ended, or before the first reset, is an error: reset first.
-    reset options: "chain_index" (long_horizon; without it a seeded reset runs chain
-    `chain_index(seed)`, an unseeded one a random chain), "scene_obs" (24, CALVIN's block order)
-    and "robot_obs" (15) to start from a given state; other keys are ignored (LeRobot adds its own).
-    goal_type: "language" (the instruction is `task_description`, CALVIN's evaluation sentence) or
-    "train_language" (our first training paraphrase of the task instead: a policy that does better
-    with it fails on language generalisation rather than control).
-    calvin_env_path: a calvin_env checkout to build CALVIN's own scene, robot and cameras from
-    (`gym_calvin.sim.calvin_checkout`; $CALVIN_ENV_PATH when not given); None and no variable:
-    our procedural scene.
+    ## Description
+    A Franka Panda at a desk with a drawer, a sliding door, a button that toggles a green LED, a
+    switch that toggles a lightbulb, and three blocks (red, blue, pink). An episode is one of CALVIN's
+    1000 evaluation chains of 5 instructions (`task="long_horizon"`), one of its 34 tasks, or free play.
+
+    ## Action Space
+    `Box(7)`, float32, in the mode `action_mode` names (`gym_calvin.sim.action_modes`): "relative"
+    (CALVIN's rel_actions in [-1, 1]), "absolute" (the target tool pose, Euler angles) or
+    "absolute_rotvec" (its orientation as a rotation vector). Values outside the box are clipped.
+
+    ## Observation Space
+    `Dict`: "agent_pos" (15, CALVIN's robot_obs), "environment_state" (24, CALVIN's scene_obs, blocks
+    as red, blue, pink), and for `obs_type` "pixels_agent_pos" / "pixels_static" "pixels" with
+    "static" (200x200x3) and "gripper" (84x84x3) uint8 images.
+
+    ## Rewards
+    1 each time the current (sub)task's oracle fires (CALVIN's `Tasks`: `gym_calvin.protocol.tasks`), else 0.
+
+    ## Starting State
+    long_horizon: the chain's start state by CALVIN's rule (reset option "chain_index"; without it a
+    seeded reset runs chain `chain_index(seed)`, an unseeded one a random chain). A task: a random
+    start state in which the task applies. free_play: one of CALVIN's start states. Reset options
+    "scene_obs" (24, CALVIN's block order) and "robot_obs" (15) start from a given state instead;
+    other keys are ignored (LeRobot adds its own).
+
+    ## Episode End
+    `terminated` when every (sub)task is done: 5 in a chain, 1 for a task. `truncated` when the
+    current (sub)task runs out of CALVIN's 360 steps: a time limit, not a terminal state, so a value
+    function should bootstrap through it. `info["is_success"]` is True once all are done, and
+    `info["completed"]` counts the finished subtasks. LeRobot's rollout ends an episode on either flag
+    and reads success from `info`, which is how CALVIN counts a chain. free_play never ends.
+    Stepping after the end, or before the first reset, is an error.
+
+    ## Arguments
+    scene, task, obs_type, action_mode, renderer ("tiny": TinyRenderer, "egl": PyBullet's EGL, the
+    look of CALVIN's dataset), render_mode ("rgb_array"), render_size (pixels of `render()`),
+    goal_type ("language": the instruction is `task_description`, CALVIN's evaluation sentence;
+    "train_language": our first training paraphrase instead, which tells language generalisation from
+    control), calvin_env_path (a calvin_env checkout to build CALVIN's own scene, robot and cameras
+    from, `gym_calvin.sim.calvin_checkout`; $CALVIN_ENV_PATH when not given; neither: our procedural
+    scene). `gym.make("gym_calvin/<task>-v0", goal_type="image")` adds goal images
+    (`gym_calvin.goal_images`).
+
+    ## Version History
+    - v0: CALVIN's protocol (chains, start states, oracles as calvin_env judges them), procedural or
+      CALVIN's own scenes; a subtask's time limit is `truncated`.
 
     One class, as Gymnasium's own envs are (spaces, seeding, reset, step, rendering and the chain's
     bookkeeping in one place), so it is longer than our other classes; the simulation is `sim/`.
@@ -138,6 +160,7 @@ class CalvinEnv(gym.Env):
         self.task = task
         self.obs_type = obs_type
         self.action_mode = action_mode
+        self._action_mode = get_action_mode(action_mode)
         self.render_mode = render_mode
         self.goal_type = goal_type
         root = resolve_checkout_path(calvin_env_path)
@@ -160,18 +183,17 @@ class CalvinEnv(gym.Env):
             load_world=lambda client: load_world(client, scene, checkout)[1].fixed_links(),
         )
         if checkout is not None:
-            # Full renders, so that the images are calvin_env's to the pixel (a layered image can
-            # differ from a full render where two surfaces tie in depth; BENCHMARKS.md).
+            # Full renders, so that the images are calvin_env's to the pixel (a layered image can differ
+            # from a full render where two surfaces tie in depth; BENCHMARKS.md, "CALVIN's own scenes
+            # against calvin_env").
             self._static_camera.layered = False
         self._build_world()
         self._gripper_projection = self._p.computeProjectionMatrixFOV(
             gripper["fov"], 1.0, gripper["near"], gripper["far"]
         )
 
-        if action_mode == "relative":
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
-        else:
-            self.action_space = spaces.Box(ABSOLUTE_LOW, ABSOLUTE_HIGH, dtype=np.float32)
+        low, high = (np.array(bound, dtype=np.float32) for bound in (self._action_mode.low, self._action_mode.high))
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
         observation = {
             "agent_pos": spaces.Box(-np.inf, np.inf, shape=(ROBOT_OBS_DIM,), dtype=np.float32),
             "environment_state": spaces.Box(-np.inf, np.inf, shape=(SCENE_OBS_DIM,), dtype=np.float32),
@@ -366,27 +388,25 @@ class CalvinEnv(gym.Env):
         if self._needs_reset:
             if self._subtask_start is None:
                 raise RuntimeError("Call reset() before step()")
-            raise RuntimeError("The episode has ended (terminated): call reset() before stepping again")
+            raise RuntimeError("The episode has ended: call reset() before stepping again")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action}")
         action = np.clip(action, self.action_space.low, self.action_space.high)
-        if self.action_mode == "relative":
+        if self._action_mode.is_relative:
             self._robot.apply_relative(action)
-        elif self.action_mode == "absolute":
-            self._robot.apply_absolute(action)
         else:
-            self._robot.apply_absolute(np.r_[action[:3], euler_from_rotvec(action[3:6]), action[6]])
+            self._robot.apply_absolute(self._action_mode.to_absolute(action))
         for _ in range(SUBSTEPS):
             self._p.stepSimulation()
         self._scene.update_lights()
 
         reward = 0.0
-        terminated = False
+        terminated = truncated = False
         if self.task == FREE_PLAY:
-            return self._observation(), reward, terminated, False, self._info()
+            return self._observation(), reward, terminated, truncated, self._info()
         now = self._scene.scene_state()
         if is_task_done(self.current_subtask, self._subtask_start, now):
             reward = 1.0
@@ -396,9 +416,9 @@ class CalvinEnv(gym.Env):
             terminated = self._completed == len(self._subtasks)
         else:
             self._subtask_steps += 1
-            terminated = self._subtask_steps >= SUBTASK_MAX_STEPS
-        self._needs_reset = terminated
-        return self._observation(), reward, terminated, False, self._info()
+            truncated = self._subtask_steps >= SUBTASK_MAX_STEPS
+        self._needs_reset = terminated or truncated
+        return self._observation(), reward, terminated, truncated, self._info()
 
     def close(self):
         if self._p is not None:

@@ -59,8 +59,8 @@ def measure_env(
         env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
         start = time.perf_counter()
         for action in actions:
-            _, _, terminated, _, _ = env.step(action)
-            if terminated:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
                 env.reset(seed=seed, options={"chain_index": CHAIN_INDEX})
         steps_per_s = steps / (time.perf_counter() - start)
 

@@ -29,7 +29,7 @@ class EvalSettings:
     the evaluation seed (chain i runs (seed + i) % 1000; 1500: validation chains 500-599), the
     single-task suite (all_tasks or a comma-separated list) and the pixels of the videos' frames
     (lerobot-eval records up to 10 episodes per task, rendering every step of them: at 100 pixels a
-    frame costs about a third of one at the camera's 200, BENCHMARKS.md)."""
+    frame costs about a third of one at the camera's 200: BENCHMARKS.md, "The decoder cache and the videos' frames")."""
 
     scene: str = "D"
     cameras: bool = False

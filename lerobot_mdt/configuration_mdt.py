@@ -70,11 +70,13 @@ _CPU = dict(
     transformer_weight_decay=0.05,
     alignment_projection_dim=128,
     # Ours: the published dropouts are meant for ~86M parameters and ~20M samples; this 1.75M model
-    # underfits with them in an hour of CPU training (RESULTS.md).
+    # underfits with them in an hour of CPU training (RESULTS.md, "The cpu preset's dropout and
+    # learning rate").
     attn_dropout=0.0,
     resid_dropout=0.0,
     mlp_dropout=0.0,
-    # Ours: ten times the published rate, for a small model trained briefly (RESULTS.md).
+    # Ours: ten times the published rate, for a small model trained briefly (RESULTS.md, "The cpu
+    # preset's dropout and learning rate").
     optimizer_lr=1e-3,
     causal_cross_attention=False,
     action_positions=True,

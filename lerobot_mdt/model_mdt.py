@@ -1,6 +1,7 @@
 """MDT's trained network as a pure nn.Module: observation and goal token heads, the encoder over
 [goal, (sigma), observations], the causal action decoder and the goal-alignment head.
-`MDTPolicy` (modeling_mdt.py) wraps it with the frozen towers, the batch handling and EDM."""
+`MDTPolicy` (modeling_mdt.py) wraps it with the goal conditioning (goal_conditioning.py), the batch
+handling and EDM (denoiser.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from torch import Tensor, nn
 
 from .batch_inputs import module_name, static_camera_key
 from .configuration_mdt import MDTConfig
-from .edm import edm_scalings, noise_conditioning
+from .edm import noise_conditioning
 from .encoders import ResNetImageEncoder, StateTokenizer, TokenResampler, goal_projection
 from .transformer import SigmaEmbedding, TransformerDecoder, TransformerEncoder, init_weights
 
@@ -127,11 +128,12 @@ class MDTModel(nn.Module):
             return self.camera_tokens[self.static_camera](goal)
         return self.image_goal(goal).unsqueeze(1)
 
-    def context(self, goal_token: Tensor, obs_tokens: Tensor, sigma: Tensor | None) -> Tensor:
-        """Encoder output over [goal, (sigma), observations]; sigma only in the paper's token variant."""
+    def context(self, goal_token: Tensor, obs_tokens: Tensor, c_noise: Tensor | None) -> Tensor:
+        """Encoder output over [goal, (sigma), observations]; the noise conditioning c_noise only in the
+        paper's token variant."""
         parts = [goal_token]
         if self.sigma_token:
-            parts.append(self.sigma_embedding(noise_conditioning(sigma)).unsqueeze(1))
+            parts.append(self.sigma_embedding(c_noise).unsqueeze(1))
         parts.append(obs_tokens)
         return self.encoder(self.embed_dropout(torch.cat(parts, dim=1) + self.context_pos))
 
@@ -151,19 +153,19 @@ class MDTModel(nn.Module):
         )
 
     def denoiser_output(
-        self, x_noisy: Tensor, sigma: Tensor, context: Tensor | None, cache: DenoisingCache | None = None
+        self, x_in: Tensor, c_noise: Tensor, sigma: Tensor, context: Tensor | None, cache: DenoisingCache | None = None
     ) -> Tensor:
-        """F(c_in x, sigma): the network that EDM's preconditioning wraps. With `cache` (made from
-        the context) the context may be None."""
-        _, _, c_in = edm_scalings(sigma, self.config.sigma_data)
-        tokens = self.action_in(x_noisy * c_in.view(-1, 1, 1))
+        """F(c_in x, c_noise): the network that EDM's preconditioning wraps (`EDMDenoiser`), given the
+        scaled noisy chunk x_in and the noise conditioning; `sigma` (the raw levels) only finds the
+        cached modulations of a sampling level. With `cache` (made from the context) the context may be None."""
+        tokens = self.action_in(x_in)
         if self.action_pos is not None:
-            tokens = tokens + self.action_pos[:, : x_noisy.shape[1]]
+            tokens = tokens + self.action_pos[:, : x_in.shape[1]]
         tokens = self.embed_dropout(tokens)
         if cache is None:
-            cond = None if self.sigma_token else self.sigma_embedding(noise_conditioning(sigma))
+            cond = None if self.sigma_token else self.sigma_embedding(c_noise)
             return self.action_out(self.decoder(tokens, context, cond))
         modulations = cache.modulations_at(sigma)
         if modulations is None:
-            modulations = self.decoder.modulations(self.sigma_embedding(noise_conditioning(sigma)))
+            modulations = self.decoder.modulations(self.sigma_embedding(c_noise))
         return self.action_out(self.decoder(tokens, memory_kv=cache.memory_kv, modulations=modulations))

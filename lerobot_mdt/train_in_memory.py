@@ -8,8 +8,9 @@ Why: a state-only frame is a few hundred bytes, yet LeRobot's reader spends abou
 assembling a batch (an Arrow row per frame plus one per delta index) as a small model spends
 training on it. On a 2-core machine that forces a loader process beside a one-thread trainer;
 held in memory, the batch costs next to nothing and both cores can train (`--num_workers=0` with
-two torch threads). RESULTS.md has the measurements. Datasets with cameras keep LeRobot's reader
-(videos do not fit in memory), and `lerobot-train` itself stays the standard path.
+two torch threads). RESULTS.md, "Data scale and training budget", has the measurements. Datasets
+with cameras keep LeRobot's reader (videos do not fit in memory), and `lerobot-train` itself stays
+the standard path.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ training time and evaluated alike (first 100 chains, 5 episodes of each task), o
 Each row is the main job (`scripts/main.py`) in <output-dir>/<row>/ on one dataset generated once in
 <output-dir>/, so a finished row is skipped and an interrupted one continues where it stopped. Rows
 train for the same time, not the same steps: a step with both goal passes costs about twice one with
-language goals only (RESULTS.md: 3,000 and 6,000 such steps took the same minutes side by side), so
+language goals only (RESULTS.md, "Goal modalities": 3,000 and 6,000 such steps took the same minutes side by side), so
 `--steps` is the language-only rows' count (the main job's) and the other rows get as many as fit
 in the same time.
 
@@ -29,18 +29,18 @@ import json
 import sys
 from pathlib import Path
 
-from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.data.labelled import export_labelled
 from gym_calvin.evaluation import evaluate, run
 from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
+from gym_calvin.sim.action_modes import ACTION_MODES
 from lerobot_mdt.encoders import resolve_sentence_encoder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import main as main_job  # noqa: E402  (scripts/ is not a package: the main job's own module)
 
-# RESULTS.md, rungs 6 and 7: at the same training time, language only runs twice the steps of both goal
+# RESULTS.md, "Goal modalities": at the same training time, language only runs twice the steps of both goal
 # passes, with CALVIN's windows and with the whole attempt as the window.
 BOTH_PASSES_STEP_COST = 2.0
 
@@ -58,7 +58,7 @@ ALL_ROWS = (*ROWS, PEER_ROW)
 DEFAULT_ROWS = ("language_only", "language_only_seed_1")
 # Rows evaluated with our training paraphrases as well as CALVIN's sentences.
 TRAIN_LANGUAGE_ROWS = (*DEFAULT_ROWS, PEER_ROW)
-# RESULTS.md, issue 17: a multi_task_dit step as configured below costs this many language-only MDT
+# RESULTS.md, "The LeRobot peer": a multi_task_dit step as configured below costs this many language-only MDT
 # steps (2.98 against 5.04 steps/s side by side, one torch thread each).
 PEER_STEP_COST = 1.7
 # The stand-in text tower: CLIP's text architecture at the width of MDT's cpu preset, two layers.
@@ -80,7 +80,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--chains", type=int, default=100)
     parser.add_argument("--task-episodes", type=int, default=5)
     parser.add_argument("--eval-seed", type=int, default=DEFAULT_SEED, help="1500: validation chains 500-599")
-    parser.add_argument("--action-mode", choices=tuple(ACTION_NAMES_OF_MODE), default="relative")
+    parser.add_argument("--action-mode", choices=tuple(ACTION_MODES), default="relative")
     parser.add_argument("--language-windows", choices=LANGUAGE_WINDOWS, default="attempt")
     return parser.parse_args(argv)
 

@@ -63,7 +63,7 @@ def to_baseline_batch(batch: dict, policy: MDTPolicy) -> dict:
             out[key] = value[:, 0]
             if key in policy.camera_keys and "static" in key:
                 out[GOAL_IMAGE] = value[:, 1]
-            elif key in policy.goal_state_keys:
+            elif key in policy.goals.state_keys:
                 out[goal_key(key)] = value[:, 1]
     return out
 

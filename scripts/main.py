@@ -25,7 +25,6 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.evaluation import (
     BIN,
     EvalSettings,
@@ -47,6 +46,7 @@ from gym_calvin.protocol.results import (
     plot_table,
     task_suite_table,
 )
+from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
 from lerobot_mdt.configuration_mdt import GOAL_MODALITIES, MDTConfig
 
@@ -63,24 +63,25 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--preset", default="cpu", help="MDT preset (cpu: state observations)")
     parser.add_argument(
         "--action-mode",
-        choices=tuple(ACTION_NAMES_OF_MODE),
+        choices=tuple(ACTION_MODES),
         default="relative",
         help="what the policy learns and the env executes: CALVIN's relative actions, or the absolute tool pose "
-        "with Euler angles or with a rotation vector (RESULTS.md compares them)",
+        "with Euler angles or with a rotation vector (RESULTS.md, Action modes)",
     )
     parser.add_argument(
         "--goal-modalities",
         choices=GOAL_MODALITIES,
         default="language_only",
         help="goals the policy trains on: both (MDT's language and goal-state passes), language_only (the "
-        "labelled windows; a step costs about half, RESULTS.md compares them at the same training time)",
+        "labelled windows; a step costs about half; RESULTS.md, Goal modalities, compares them at the same "
+        "training time)",
     )
     parser.add_argument(
         "--language-windows",
         choices=LANGUAGE_WINDOWS,
         default="attempt",
         help="what a completed task's language window covers in the generated play data: CALVIN's last 64 "
-        "frames, or the agent's whole attempt (RESULTS.md compares them)",
+        "frames, or the agent's whole attempt (RESULTS.md, Language windows)",
     )
     parser.add_argument(
         "--policy-arg",
@@ -219,7 +220,8 @@ def train_command(
     """The training command and its torch threads, for MDT (`mdt_policy_args`) unless `policy_args`
     names another policy; `env_args` are further --env.* settings. On 2 cores LeRobot's reader
     needs a loader process of its own, and a second torch thread beside it only competes; with the
-    data in memory every core trains (RESULTS.md), or OMP_NUM_THREADS threads where the caller set it."""
+    data in memory every core trains (RESULTS.md, "Data scale and training budget"), or
+    OMP_NUM_THREADS threads where the caller set it."""
     in_memory = args.loader == "in_memory" or (args.loader == "auto" and not args.cameras)
     if in_memory and args.cameras:
         raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=lerobot")

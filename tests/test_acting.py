@@ -30,13 +30,16 @@ def test_the_chunks_denoising_cache_changes_no_result(sampler):
         torch.testing.assert_close(cached, recomputed, rtol=1e-5, atol=1e-5)
 
         context = torch.randn(2, model.n_context_tokens, policy.config.hidden_dim)
-        cache = model.denoising_cache(context, policy.inference_sigmas())
+        sigmas = policy.denoiser.sampling_sigmas()
+        cache = model.denoising_cache(context, sigmas)
         x = torch.randn(2, policy.config.chunk_size, 7)
-        for value in (float(policy.inference_sigmas()[3]), 0.37):
+        for value in (float(sigmas[3]), 0.37):
             sigma = torch.full((2,), value)
+            c_noise = policy.denoiser.c_noise(sigma)
             assert (cache.modulations_at(sigma) is None) == (value == 0.37)
-            expected = model.denoiser_output(x, sigma, context)
-            torch.testing.assert_close(model.denoiser_output(x, sigma, None, cache), expected, rtol=1e-5, atol=1e-5)
+            expected = model.denoiser_output(x, c_noise, sigma, context)
+            cached = model.denoiser_output(x, c_noise, sigma, None, cache)
+            torch.testing.assert_close(cached, expected, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("binary", [False, True])

@@ -1,4 +1,4 @@
-"""The env's action modes: rotation vectors of tool orientations (gym_calvin/sim/orientation.py), the
+"""The env's action modes (gym_calvin/sim/action_modes.py): rotation vectors of tool orientations, the
 `absolute_rotvec` mode, and play data written for it (gym_calvin/data/dataset.py)."""
 
 import numpy as np
@@ -8,15 +8,13 @@ from lerobot.datasets import LeRobotDataset
 
 from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
-    ABSOLUTE_ROTVEC_ACTION_NAMES,
     ACTION,
-    ACTION_NAMES_OF_MODE,
     PlayDatasetWriter,
-    action_in_mode,
     play_features,
 )
-from gym_calvin.env import ACTION_MODES, CalvinEnv
+from gym_calvin.env import CalvinEnv
 from gym_calvin.play.agent import PlayAgent, perform
+from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.orientation import NEUTRAL_TOOL_EULER, euler_from_rotvec, rotvec_from_euler
 
 HOLD_STEPS = 10
@@ -53,12 +51,13 @@ def test_rotation_vectors_are_continuous_where_euler_angles_wrap():
 
 
 def test_every_env_action_mode_has_a_dataset_action_column():
-    assert tuple(ACTION_NAMES_OF_MODE) == ACTION_MODES
-    assert play_features(action_mode="absolute_rotvec")[ACTION]["names"] == list(ABSOLUTE_ROTVEC_ACTION_NAMES)
-    with pytest.raises(ValueError, match="action_mode 'euler'"):
+    assert tuple(ACTION_MODES) == ("relative", "absolute", "absolute_rotvec")
+    assert all(len(mode.names) == len(mode.low) == len(mode.high) == 7 for mode in ACTION_MODES.values())
+    assert play_features(action_mode="absolute_rotvec")[ACTION]["names"] == list(ACTION_MODES["absolute_rotvec"].names)
+    with pytest.raises(ValueError, match="Unknown action_mode 'euler'"):
         play_features(action_mode="euler")
     with pytest.raises(ValueError, match="relative"):
-        action_in_mode(np.zeros(7), "relative")
+        ACTION_MODES["relative"].from_absolute(np.zeros(7))
 
 
 def test_absolute_rotvec_steps_as_the_absolute_euler_action_does(closing):
@@ -69,7 +68,7 @@ def test_absolute_rotvec_steps_as_the_absolute_euler_action_does(closing):
     np.testing.assert_array_equal(observations[0]["agent_pos"], observations[1]["agent_pos"])
     target = np.r_[observations[0]["agent_pos"][:3] + [0.04, -0.03, 0.02], 2.9, 0.1, 1.2, -1.0]
     for _ in range(5):
-        observations = [env.step(action_in_mode(target, env.action_mode))[0] for env in envs]
+        observations = [env.step(ACTION_MODES[env.action_mode].from_absolute(target))[0] for env in envs]
     np.testing.assert_allclose(observations[0]["agent_pos"], observations[1]["agent_pos"], atol=1e-5)
     assert not np.allclose(observations[0]["agent_pos"][:3], target[:3] - [0.04, -0.03, 0.02], atol=0.01)  # it moved
 
@@ -86,7 +85,7 @@ def test_recorded_absolute_actions_perform_the_task_again_in_absolute_rotvec_mod
     assert result.done_at is not None
     replay = closing(CalvinEnv(scene="D", task=task, obs_type="state", action_mode="absolute_rotvec"))
     replay.reset(options={"scene_obs": start_scene, "robot_obs": start_robot})
-    actions = action_in_mode(np.array(absolute), "absolute_rotvec")
+    actions = ACTION_MODES["absolute_rotvec"].from_absolute(np.array(absolute))
     assert all(replay.action_space.contains(action) for action in actions)
     # The poses are waypoints a step ahead of the measured tool, so the arm tracks them a little
     # behind the relative demonstration: replay them, then hold the last one.
@@ -106,7 +105,9 @@ def test_a_dataset_written_for_absolute_rotvec_keeps_the_euler_pose_beside_it(tm
             writer.add_frame({**frame, ACTION: np.zeros(7), ABSOLUTE_ACTION: row.astype(np.float32)})
         writer.save_episode()
     dataset = LeRobotDataset("test/play", root=tmp_path / "play")
-    assert dataset.meta.features[ACTION]["names"] == list(ABSOLUTE_ROTVEC_ACTION_NAMES)
+    assert dataset.meta.features[ACTION]["names"] == list(ACTION_MODES["absolute_rotvec"].names)
     stored = np.stack([dataset[i][ACTION].numpy() for i in range(len(dataset))])
-    np.testing.assert_allclose(stored, action_in_mode(absolute.astype(np.float32), "absolute_rotvec"), atol=1e-6)
+    np.testing.assert_allclose(
+        stored, ACTION_MODES["absolute_rotvec"].from_absolute(absolute.astype(np.float32)), atol=1e-6
+    )
     np.testing.assert_allclose(np.stack([dataset[i][ABSOLUTE_ACTION].numpy() for i in range(6)]), absolute, atol=1e-6)

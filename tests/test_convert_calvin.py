@@ -10,7 +10,6 @@ from gym_calvin.data import cli as convert_calvin_cli
 from gym_calvin.data import convert as convert_calvin
 from gym_calvin.data.dataset import (
     ABSOLUTE_ACTION,
-    ABSOLUTE_ROTVEC_ACTION_NAMES,
     ACTION,
     ENVIRONMENT_STATE,
     GRIPPER_DEPTH,
@@ -18,9 +17,9 @@ from gym_calvin.data.dataset import (
     STATE,
     STATIC_DEPTH,
     STATIC_IMAGE,
-    action_in_mode,
     read_language_annotations,
 )
+from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.assets import block_order
 from gym_calvin.sim.state import BLOCK_COLORS
 
@@ -318,11 +317,11 @@ def test_cli_writes_calvins_absolute_actions_as_rotation_vectors(tmp_path):
     args = ["--input", str(split), "--output-root", str(root), "--repo-id", REPO_ID, "--max-episodes", "1"]
     convert_calvin_cli.main([*args, "--action-mode", "absolute_rotvec"])
     dataset = LeRobotDataset(REPO_ID, root=root)
-    assert dataset.meta.features[ACTION]["names"] == list(ABSOLUTE_ROTVEC_ACTION_NAMES)
+    assert dataset.meta.features[ACTION]["names"] == list(ACTION_MODES["absolute_rotvec"].names)
     for index, frame_id in enumerate(calvin_ids(num_segments=1)):
         with np.load(convert_calvin.frame_path(split, frame_id)) as source:
             actions = source["actions"].astype(np.float32)
         np.testing.assert_allclose(
-            dataset[index][ACTION].numpy(), action_in_mode(actions, "absolute_rotvec"), atol=1e-6
+            dataset[index][ACTION].numpy(), ACTION_MODES["absolute_rotvec"].from_absolute(actions), atol=1e-6
         )
         np.testing.assert_array_equal(dataset[index][ABSOLUTE_ACTION].numpy(), actions)

@@ -368,12 +368,12 @@ def test_chain_switches_instruction_and_rewards_each_real_success(closing):
     assert env.task_description == EVAL_SENTENCES[tasks[2]]
 
     steps = 0
-    terminated = False
-    while not terminated and steps < SUBTASK_MAX_STEPS:
+    truncated = False
+    while not truncated and steps < SUBTASK_MAX_STEPS:
         _, reward, terminated, truncated, info = env.step(STILL)
         steps += 1
-    assert (steps, terminated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
-    assert (reward, truncated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
+    assert (steps, truncated) == (SUBTASK_MAX_STEPS, True), "a subtask times out after 360 steps"
+    assert (reward, terminated, info["is_success"], info["completed"]) == (0.0, False, False, 2)
 
 
 def test_a_chain_starts_from_calvins_start_state_whatever_the_seed(closing):

@@ -16,7 +16,6 @@ from gym_calvin.data.dataset import (
     STATE,
     STATIC_IMAGE,
     LanguageWindow,
-    action_in_mode,
     play_features,
     read_language_annotations,
 )
@@ -24,6 +23,7 @@ from gym_calvin.play import generate as play_generate
 from gym_calvin.play.agent import MAX_TASK_STEPS, WINDOW_LENGTH, PlayEpisode
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.task_specs import TASK_NAMES
+from gym_calvin.sim.action_modes import ACTION_MODES
 
 
 @pytest.fixture(scope="module")
@@ -229,5 +229,5 @@ def test_absolute_rotvec_data_is_the_same_play_with_the_absolute_pose_as_action(
     np.testing.assert_array_equal(np.stack(rotvec.hf_dataset[ABSOLUTE_ACTION]), absolute)
     np.testing.assert_array_equal(np.stack(rotvec.hf_dataset[STATE]), np.stack(relative.hf_dataset[STATE]))
     np.testing.assert_allclose(
-        np.stack(rotvec.hf_dataset[ACTION]), action_in_mode(absolute, "absolute_rotvec"), atol=1e-6
+        np.stack(rotvec.hf_dataset[ACTION]), ACTION_MODES["absolute_rotvec"].from_absolute(absolute), atol=1e-6
     )

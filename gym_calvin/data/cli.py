@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from gym_calvin.data.convert import convert
-from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
+from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.assets import SCENES
 
 
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--action-mode",
-        choices=tuple(ACTION_NAMES_OF_MODE),
+        choices=tuple(ACTION_MODES),
         default="relative",
         help="the env action mode of the action column: CALVIN's rel_actions, or its absolute actions (Euler "
         "angles, or absolute_rotvec: a rotation vector)",

@@ -3,7 +3,7 @@
 Play data is a LeRobotDataset v3 with sparse language: every frame carries a `task` string (empty
 where no labelled window covers it) and the labelled windows themselves live in a side file,
 `meta/language_annotations.parquet`, for goal samplers that need the window bounds. The converter
-from the real CALVIN dataset (scripts/convert_calvin.py) and the scripted play agent both write
+from the real CALVIN dataset (`calvin-convert`) and the scripted play agent both write
 through `PlayDatasetWriter`, so they produce identical features, names and side files.
 
 This module needs LeRobot, pandas and SciPy only (no simulator).
@@ -28,7 +28,7 @@ import pandas as pd
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets import LeRobotDataset
 
-from gym_calvin.sim.orientation import rotvec_from_euler
+from gym_calvin.sim.action_modes import ACTION_MODES, get_action_mode
 from gym_calvin.sim.state import BLOCK_COLORS
 
 FPS = 30  # CALVIN records play data and controls the robot at 30 Hz (calvin_env control_freq)
@@ -64,18 +64,6 @@ STATE_NAMES = (
 ENVIRONMENT_STATE_NAMES = ("slider", "drawer", "button", "switch", "lightbulb", "led") + tuple(
     f"{color}_{axis}" for color in BLOCK_COLORS for axis in ("x", "y", "z", *_EULER)
 )
-# CALVIN rel_actions (7): tool position and orientation steps scaled to [-1, 1], gripper +-1.
-ACTION_NAMES = ("rel_x", "rel_y", "rel_z") + tuple(f"rel_{axis}" for axis in _EULER) + ("gripper",)
-# CALVIN actions (7): the absolute tool pose and gripper command.
-ABSOLUTE_ACTION_NAMES = ("tcp_x", "tcp_y", "tcp_z") + tuple(f"tcp_{axis}" for axis in _EULER) + ("gripper",)
-# The absolute tool pose with its orientation as a rotation vector (gym_calvin.sim.orientation).
-ABSOLUTE_ROTVEC_ACTION_NAMES = ("tcp_x", "tcp_y", "tcp_z", "rotvec_x", "rotvec_y", "rotvec_z", "gripper")
-# The `action` column of a dataset written for each of CalvinEnv's action modes.
-ACTION_NAMES_OF_MODE = {
-    "relative": ACTION_NAMES,
-    "absolute": ABSOLUTE_ACTION_NAMES,
-    "absolute_rotvec": ABSOLUTE_ROTVEC_ACTION_NAMES,
-}
 
 LANGUAGE_ANNOTATIONS_PATH = Path("meta") / "language_annotations.parquet"
 LANGUAGE_ANNOTATION_COLUMNS = (
@@ -106,18 +94,6 @@ def video_encoder() -> RGBEncoderConfig:
     return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv420p", g=2, crf=18, preset="fast", fast_decode=1)
 
 
-def action_in_mode(absolute_action: np.ndarray, action_mode: str) -> np.ndarray:
-    """An absolute action (7: tool xyz, Euler xyz, gripper) as the env's `action_mode` takes it
-    ("absolute" or "absolute_rotvec"; relative actions depend on the measured pose too)."""
-    absolute_action = np.asarray(absolute_action, dtype=np.float32)
-    if action_mode == "absolute":
-        return absolute_action
-    if action_mode == "absolute_rotvec":
-        rotvec = rotvec_from_euler(absolute_action[..., 3:6]).astype(np.float32)
-        return np.concatenate([absolute_action[..., :3], rotvec, absolute_action[..., 6:]], axis=-1)
-    raise ValueError(f"no absolute form for action_mode {action_mode!r}; valid: absolute, absolute_rotvec")
-
-
 def _state_columns(joined_state: bool) -> tuple[tuple[str, tuple[str, ...]], ...]:
     """(key, names) of the state columns: robot and scene apart, or with `joined_state` the scene's
     values appended to `observation.state` (39) for policies that read only that key (LeRobot's
@@ -132,16 +108,15 @@ def play_features(
 ) -> dict[str, dict]:
     """The LeRobot feature spec of a play dataset (cameras omitted for state-only data) whose
     `action` column is in the env's `action_mode` (state columns: `_state_columns`)."""
-    if action_mode not in ACTION_NAMES_OF_MODE:
-        raise ValueError(f"unknown action_mode {action_mode!r}; valid: {', '.join(ACTION_NAMES_OF_MODE)}")
+    mode = get_action_mode(action_mode)
     features: dict[str, dict] = {}
     if cameras:
         for key, shape in ((STATIC_IMAGE, STATIC_IMAGE_SHAPE), (GRIPPER_IMAGE, GRIPPER_IMAGE_SHAPE)):
             features[key] = {"dtype": "video", "shape": shape, "names": ["height", "width", "channels"]}
     for key, names in (
         *_state_columns(joined_state),
-        (ACTION, ACTION_NAMES_OF_MODE[action_mode]),
-        (ABSOLUTE_ACTION, ABSOLUTE_ACTION_NAMES),
+        (ACTION, mode.names),
+        (ABSOLUTE_ACTION, ACTION_MODES["absolute"].names),
     ):
         features[key] = {"dtype": "float32", "shape": (len(names),), "names": list(names)}
     if depth:
@@ -309,7 +284,7 @@ class PlayDatasetWriter:
                 frame[STATE] = np.concatenate([np.asarray(frame[STATE]), np.asarray(scene_state)])
         validated = self._validate_frame(frame)
         if self.action_mode != "relative":
-            validated[ACTION] = action_in_mode(validated[ABSOLUTE_ACTION], self.action_mode)
+            validated[ACTION] = get_action_mode(self.action_mode).from_absolute(validated[ABSOLUTE_ACTION])
         # The task is only known once the episode's windows are; save_episode() fills it in.
         dataset.add_frame({**validated, "task": ""})
         self._episode_frames += 1

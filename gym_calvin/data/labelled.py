@@ -28,7 +28,6 @@ from tqdm import tqdm
 
 from gym_calvin.data.dataset import (
     ACTION,
-    ACTION_NAMES_OF_MODE,
     ENVIRONMENT_STATE,
     GRIPPER_DEPTH,
     STATIC_DEPTH,
@@ -37,6 +36,7 @@ from gym_calvin.data.dataset import (
     play_features,
     read_language_annotations,
 )
+from gym_calvin.sim.action_modes import ACTION_MODES
 
 
 @dataclass(frozen=True)
@@ -64,9 +64,9 @@ def labelled_stretches(episode_index: np.ndarray, tasks: Sequence[str]) -> list[
 
 def _action_mode(features: dict) -> str:
     names = list(features[ACTION]["names"])
-    for mode, mode_names in ACTION_NAMES_OF_MODE.items():
-        if names == list(mode_names):
-            return mode
+    for name, mode in ACTION_MODES.items():
+        if names == list(mode.names):
+            return name
     raise ValueError(f"the dataset's action names {names} match none of the env's action modes")
 
 

@@ -132,13 +132,13 @@ def perform(
         action = rel_action(absolute, robot_obs)
         if on_step is not None:
             on_step(observation, action, absolute)
-        observation, _, terminated, _, _ = env.step(action.astype(np.float32))
+        observation, _, terminated, truncated, _ = env.step(action.astype(np.float32))
         if done_at is None and is_task_done(task, start, env.scene_state()):
             done_at = steps
             if on_done is not None:
                 on_done()
         steps += 1
-        if terminated:  # a task env ends its episode at success or after CALVIN's 360 steps
+        if terminated or truncated:  # a task env ends its episode at success or after CALVIN's 360 steps
             break
     return TaskResult(done_at, steps, observation)
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gym_calvin.data.dataset import ACTION_NAMES_OF_MODE
 from gym_calvin.play.agent import LANGUAGE_WINDOWS
 from gym_calvin.play.generate import CALVIN_D_WINDOWS_PER_FRAME, DEFAULT_EPISODE_LENGTH, generate
+from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.assets import SCENES
 from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
 
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--action-mode",
-        choices=tuple(ACTION_NAMES_OF_MODE),
+        choices=tuple(ACTION_MODES),
         default="relative",
         help="the env action mode of the action column: CALVIN's rel_actions, or the absolute tool pose (Euler "
         "angles, or absolute_rotvec: a rotation vector)",

@@ -7,7 +7,8 @@ follows calvin_env's: inverse kinematics on the tcp link with null-space bounds 
 joint, the solution clipped to the configured soft limits, a gear constraint that keeps the two
 fingers symmetric, finger motors limited to 1 m/s, relative targets whose Euler angles are not
 wrapped, and robot_obs read from the tcp link's state as the last physics step left it. From the
-same state and actions the two envs agree exactly (docs/calvin.md, BENCHMARKS.md).
+same state and actions the two envs agree exactly (docs/calvin.md; BENCHMARKS.md, "CALVIN's own
+scenes against calvin_env").
 """
 
 from __future__ import annotations

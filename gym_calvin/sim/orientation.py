@@ -4,7 +4,7 @@ PyBullet's (and CALVIN's) Euler angles wrap at +-pi, and the hand's roll sits ne
 the play data it lies near +-pi in most frames and flips sign between neighbouring frames, so a
 policy that regresses absolute Euler targets learns a mean of +pi and -pi that turns the hand over.
 A rotation vector of the turn from CALVIN's neutral tool orientation is continuous over every
-orientation less than half a turn from it (all but a few frames of play: RESULTS.md), and small
+orientation less than half a turn from it (all but a few frames of play: RESULTS.md, "Action modes"), and small
 turns map to small vectors, which is what a regression target wants.
 """
 

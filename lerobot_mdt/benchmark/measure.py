@@ -12,7 +12,6 @@ from torch import Tensor
 
 from lerobot_mdt.benchmark.policies import ACTION_DIM, Bench
 from lerobot_mdt.benchmark.timing import Timer, count_flops
-from lerobot_mdt.edm import edm_denoised
 
 
 def measure_inference(bench: Bench, timer: Timer, repeats: int, peak_flops: float) -> dict:
@@ -50,32 +49,35 @@ def measure_inference(bench: Bench, timer: Timer, repeats: int, peak_flops: floa
 def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
     """MDT's predict_action_chunk with nothing reused across denoising steps: the frozen towers,
     the observation and goal tokens (text tower included) and the encoder run at every step."""
-    model, config = policy.acting_model(), policy.config
+    model = policy.acting_model()
 
-    def denoise(x: Tensor, sigma: Tensor) -> Tensor:
-        cameras, states = policy._observation_inputs(batch, augment=False)
-        obs_tokens = model.observation_tokens(cameras, states)
-        policy._text_cache.clear()
-        goal_token = policy._goal_tokens(model, batch)
-        context = model.context(goal_token, obs_tokens, sigma if model.sigma_token else None)
-        return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+    def network(x_in: Tensor, c_noise: Tensor, sigma: Tensor) -> Tensor:
+        obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+        policy.goals.clear_text_cache()
+        goal_token = policy.goals.goal_tokens(model, batch, obs_tokens.shape[0])
+        context = model.context(goal_token, obs_tokens, c_noise if model.sigma_token else None)
+        return model.denoiser_output(x_in, c_noise, sigma, context)
 
     device = next(v for v in batch.values() if isinstance(v, Tensor)).device
-    return policy.sample_chunk(denoise, 1, policy.inference_sigmas(device))
+    return policy.denoiser.sample(network, chunk_shape(policy), policy.denoiser.sampling_sigmas(device))
 
 
 def mdt_chunk_without_decoder_cache(policy, batch: dict) -> Tensor:
     """MDT's predict_action_chunk with AdaLN, the encoder run once but without the decoder's cache:
     the cross-attention keys/values and the AdaLN modulations recomputed at every step."""
-    model, config = policy.acting_model(), policy.config
-    policy._text_cache.clear()
-    cameras, states = policy._observation_inputs(batch, augment=False)
-    context = model.context(policy._goal_tokens(model, batch), model.observation_tokens(cameras, states), None)
+    model = policy.acting_model()
+    policy.goals.clear_text_cache()
+    obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+    context = model.context(policy.goals.goal_tokens(model, batch, obs_tokens.shape[0]), obs_tokens, None)
 
-    def denoise(x: Tensor, sigma: Tensor) -> Tensor:
-        return edm_denoised(x, model.denoiser_output(x, sigma, context), sigma, config.sigma_data)
+    def network(x_in: Tensor, c_noise: Tensor, sigma: Tensor) -> Tensor:
+        return model.denoiser_output(x_in, c_noise, sigma, context)
 
-    return policy.sample_chunk(denoise, 1, policy.inference_sigmas(context.device))
+    return policy.denoiser.sample(network, chunk_shape(policy), policy.denoiser.sampling_sigmas(context.device))
+
+
+def chunk_shape(policy, batch_size: int = 1) -> tuple[int, int, int]:
+    return (batch_size, policy.config.chunk_size, ACTION_DIM)
 
 
 def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
@@ -88,19 +90,19 @@ def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
 
     def encode():
         """The noise-independent work MDT does once per chunk."""
-        policy._text_cache.clear()
-        cameras, states = policy._observation_inputs(batch, augment=False)
-        obs_tokens = model.observation_tokens(cameras, states)
-        goal_token = policy._goal_tokens(model, batch)
+        policy.goals.clear_text_cache()
+        obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+        goal_token = policy.goals.goal_tokens(model, batch, obs_tokens.shape[0])
         state["obs"], state["goal"] = obs_tokens, goal_token
         state["context"] = None if model.sigma_token else model.context(goal_token, obs_tokens, None)
 
     def step():
         """One denoising step given the encoded observation (the encoder too for sigma tokens)."""
         context = state["context"]
+        c_noise = policy.denoiser.c_noise(sigma)
         if context is None:
-            context = model.context(state["goal"], state["obs"], sigma)
-        return model.denoiser_output(x, sigma, context)
+            context = model.context(state["goal"], state["obs"], c_noise)
+        return model.denoiser_output(x, c_noise, sigma, context)
 
     with torch.no_grad():
         encode_t = timer.time_ms(encode, repeats)

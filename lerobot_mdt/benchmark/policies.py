@@ -245,7 +245,7 @@ def mdt_bench(preset: str, sizes: Sizes, device: torch.device) -> Bench:
     batch = pre({**{k: v.cpu() for k, v in obs.items()}, "task": TASK_SENTENCE})
 
     def predict_chunk():
-        policy._text_cache.clear()  # count the language tower in every chunk, like the peers do
+        policy.goals.clear_text_cache()  # count the language tower in every chunk, like the peers do
         return policy.predict_action_chunk(batch)
 
     def train_batch(bs: int) -> dict:
