@@ -6,7 +6,8 @@ Layers, each importing only the ones above it in this list:
   snapshot the oracles read);
 - `gym_calvin.protocol`: CALVIN's benchmark protocol (task oracles, symbolic chains and start
   states, language, results tables), free of PyBullet;
-- `gym_calvin.env`: `CalvinEnv`, one task or CALVIN's 5-task chains with language goals
+- `gym_calvin.episodes` and `gym_calvin.env`: the episode kinds (a chain, a task, free play) and
+  `CalvinEnv`, one task or CALVIN's 5-task chains with language goals
   (`gym_calvin.env_benchmark`: its speed, part by part);
 - `gym_calvin.play`: the scripted play agent; `gym_calvin.data`: play datasets (schema, writer,
   generation, conversion of the real CALVIN data, synthetic data for tests);

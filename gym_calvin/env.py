@@ -26,11 +26,10 @@ import numpy as np
 import pybullet
 from gymnasium import spaces
 
+from gym_calvin.episodes import FreePlay, make_episode
 from gym_calvin.protocol import chains, scene_states
-from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
+from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
-from gym_calvin.protocol.task_specs import TASK_NAMES
-from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.action_modes import ACTION_DIM, get_action_mode
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, resolve_checkout_path
@@ -45,9 +44,6 @@ ROBOT_OBS_DIM = 15
 OBS_TYPES = ("pixels_agent_pos", "pixels_static", "state")
 RENDERERS = ("tiny", "egl")
 LANGUAGE_GOAL_TYPES = ("language", "train_language")
-# No task: the episode never ends and earns no reward (the play agent and the goal renderer run
-# their own oracles over long stretches of play).
-FREE_PLAY = "free_play"
 
 
 # Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
@@ -151,7 +147,7 @@ class CalvinEnv(gym.Env):
         calvin_env_path: str | None = None,
     ):
         check_settings(scene, obs_type, action_mode, renderer, render_size)
-        _check_choice("task", task, (LONG_HORIZON, FREE_PLAY, *TASK_NAMES))
+        self._episode = make_episode(task)
         _check_choice("goal_type", goal_type, LANGUAGE_GOAL_TYPES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, self.metadata["render_modes"])
@@ -207,12 +203,7 @@ class CalvinEnv(gym.Env):
             )
         self.observation_space = spaces.Dict(observation)
 
-        self._chain_index = -1
-        self._subtasks: tuple[str, ...] = (task,) if task in TASK_NAMES else ()
         self._needs_reset = True
-        self._completed = 0
-        self._subtask_steps = 0
-        self._subtask_start: SceneState | None = None
 
     # --- rendering ----------------------------------------------------------------------------
 
@@ -273,12 +264,12 @@ class CalvinEnv(gym.Env):
 
     @property
     def subtasks(self) -> tuple[str, ...]:
-        return self._subtasks
+        return self._episode.subtasks
 
     @property
     def current_subtask(self) -> str | None:
         """The subtask being attempted (None in free play)."""
-        return self._subtasks[self.subtask_index()] if self._subtasks else None
+        return self._episode.current_subtask
 
     @property
     def task_description(self) -> str:
@@ -292,7 +283,7 @@ class CalvinEnv(gym.Env):
 
     def subtask_index(self) -> int:
         """The index of the current subtask in `subtasks` (the last one once all are done)."""
-        return min(self._completed, len(self._subtasks) - 1)
+        return min(self._episode.completed, len(self.subtasks) - 1)
 
     def _observation(self) -> dict:
         obs = {
@@ -309,40 +300,25 @@ class CalvinEnv(gym.Env):
         return obs
 
     def _info(self) -> dict:
-        info = {
-            "is_success": bool(self._subtasks) and self._completed == len(self._subtasks),
-            "completed": self._completed,
-            "subtask": self.current_subtask,
-            "chain_index": self._chain_index,
-            "tasks": self._subtasks,
+        episode = self._episode
+        return {
+            "is_success": episode.is_success,
+            "completed": episode.completed,
+            "subtask": episode.current_subtask,
+            "chain_index": episode.chain_index,
+            "tasks": episode.subtasks,
         }
-        return info
 
     # --- episode ------------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        symbolic = None
-        if self.task == LONG_HORIZON:
-            sequences = chains.get_sequences()
-            index = options.get("chain_index")
-            if index is None:
-                index = chain_index(seed) if seed is not None else int(self.np_random.integers(len(sequences)))
-            elif not 0 <= int(index) < len(sequences):
-                raise ValueError(f"chain_index must be in [0, {len(sequences)}), got {index}")
-            self._chain_index = int(index)
-            symbolic, self._subtasks = sequences[self._chain_index]
-        elif self.task == FREE_PLAY and "scene_obs" not in options:
-            starts = chains.initial_states()  # free play starts in one of CALVIN's start states
-            symbolic = starts[int(self.np_random.integers(len(starts)))]
-        elif "scene_obs" not in options:
-            symbolic = chains.sample_task_initial_state(self.task, self.np_random)
-
+        symbolic = self._episode.start(self.np_random, seed, options)
         scene_obs = options.get("scene_obs")
         if scene_obs is None:
             # A chain starts where CALVIN's chain does: its slot order and yaws come from the state.
-            rng = scene_states.calvin_state_rng(symbolic) if self.task == LONG_HORIZON else self.np_random
+            rng = scene_states.calvin_state_rng(symbolic) if self._episode.calvin_start else self.np_random
             scene_obs = scene_states.initial_scene_obs(symbolic, self.scene, rng)
         if self._world_used:
             self._p.resetSimulation()
@@ -355,9 +331,7 @@ class CalvinEnv(gym.Env):
         else:
             self._p.performCollisionDetection()
 
-        self._completed = 0
-        self._subtask_steps = 0
-        self._subtask_start = self._scene.scene_state()
+        self._episode.begin(self._scene.scene_state())
         self._needs_reset = False
         return self._observation(), self._info()
 
@@ -386,7 +360,7 @@ class CalvinEnv(gym.Env):
 
     def step(self, action):
         if self._needs_reset:
-            if self._subtask_start is None:
+            if self._episode.subtask_start is None:
                 raise RuntimeError("Call reset() before step()")
             raise RuntimeError("The episode has ended: call reset() before stepping again")
         action = np.asarray(action, dtype=np.float64)
@@ -403,20 +377,9 @@ class CalvinEnv(gym.Env):
             self._p.stepSimulation()
         self._scene.update_lights()
 
-        reward = 0.0
-        terminated = truncated = False
-        if self.task == FREE_PLAY:
-            return self._observation(), reward, terminated, truncated, self._info()
-        now = self._scene.scene_state()
-        if is_task_done(self.current_subtask, self._subtask_start, now):
-            reward = 1.0
-            self._completed += 1
-            self._subtask_steps = 0
-            self._subtask_start = now
-            terminated = self._completed == len(self._subtasks)
-        else:
-            self._subtask_steps += 1
-            truncated = self._subtask_steps >= SUBTASK_MAX_STEPS
+        if isinstance(self._episode, FreePlay):  # no oracle to judge: skip the scene's snapshot
+            return self._observation(), 0.0, False, False, self._info()
+        reward, terminated, truncated = self._episode.update(self._scene.scene_state())
         self._needs_reset = terminated or truncated
         return self._observation(), reward, terminated, truncated, self._info()
 

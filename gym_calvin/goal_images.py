@@ -22,7 +22,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gym_calvin.env import FREE_PLAY, LANGUAGE_GOAL_TYPES, CalvinEnv
+from gym_calvin.env import LANGUAGE_GOAL_TYPES, CalvinEnv
+from gym_calvin.episodes import FREE_PLAY
 from gym_calvin.play.agent import PlayAgent, perform, settle
 from gym_calvin.sim.camera import STATIC_CAMERA
 

@@ -18,98 +18,18 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 from gym_calvin.lerobot_compat import config_errors
 
+from .edm import (
+    KARRAS_RHO,
+    SAMPLING_SIGMA_MAX,
+    SAMPLING_SIGMA_MIN,
+    SIGMA_DATA,
+    TRAIN_NOISE_LOC,
+    TRAIN_NOISE_SCALE,
+    TRAIN_SIGMA_MAX,
+    TRAIN_SIGMA_MIN,
+)
 from .goals import GOAL_SAMPLINGS
-
-# Paper and code alike (docs/mdt.md): dropout on attention 0.3, residual 0.1, MLP 0.05.
-_PUBLISHED_DROPOUTS = dict(attn_dropout=0.3, resid_dropout=0.1, mlp_dropout=0.05)
-# Values of the preset-controlled fields for each published variant.
-_PAPER = dict(
-    **_PUBLISHED_DROPOUTS,
-    hidden_dim=768,
-    n_encoder_layers=4,
-    n_decoder_layers=6,
-    n_heads=4,
-    sigma_conditioning="token",
-    vision_encoder="voltron",
-    language_encoder="clip",
-    goal_image_encoder="clip",
-    goal_projection="linear",
-    sigma_embedding_mult=1,
-    transformer_weight_decay=1e-3,
-    alignment_projection_dim=128,
-    optimizer_lr=1e-4,
-    causal_cross_attention=False,
-    action_positions=True,
-    alignment_weight=1.0,  # paper: lambda = 1
-)
-_CODE = dict(
-    **_PUBLISHED_DROPOUTS,
-    n_encoder_layers=4,
-    sigma_conditioning="adaln",
-    language_encoder="clip",
-    goal_image_encoder="clip",
-    goal_projection="mlp",
-    sigma_embedding_mult=2,
-    transformer_weight_decay=0.05,
-    optimizer_lr=1e-4,
-    causal_cross_attention=True,
-    action_positions=False,
-    # The code adds 1 x InfoNCE in its language sub-batch and averages the losses of its two sub-batches.
-    alignment_weight=0.5,
-)
-# Ours: small enough to train on a 2-core CPU, offline all-MiniLM-L6-v2 for language.
-_CPU = dict(
-    hidden_dim=128,
-    n_encoder_layers=2,
-    n_decoder_layers=3,
-    n_heads=4,
-    sigma_conditioning="adaln",
-    language_encoder="sentence_transformer",
-    goal_projection="mlp",
-    sigma_embedding_mult=2,
-    transformer_weight_decay=0.05,
-    alignment_projection_dim=128,
-    # Ours: the published dropouts are meant for ~86M parameters and ~20M samples; this 1.75M model
-    # underfits with them in an hour of CPU training (RESULTS.md, "The cpu preset's dropout and
-    # learning rate").
-    attn_dropout=0.0,
-    resid_dropout=0.0,
-    mlp_dropout=0.0,
-    # Ours: ten times the published rate, for a small model trained briefly (RESULTS.md, "The cpu
-    # preset's dropout and learning rate").
-    optimizer_lr=1e-3,
-    causal_cross_attention=False,
-    action_positions=True,
-    alignment_weight=1.0,
-)
-PRESETS: dict[str, dict[str, object]] = {
-    # Paper, Table 3, trained and tested on CALVIN D: 86.2M trainable parameters.
-    "paper_d": _PAPER,
-    # Paper, Table 3, trained on CALVIN ABCD: 98.0M trainable parameters.
-    "paper_abcd": {**_PAPER, "n_decoder_layers": 7, "n_heads": 12},
-    # Code, MDT with ResNet-18 (GroupNorm) encoders trained from scratch, sigma by AdaLN.
-    "code_mdt": {
-        **_CODE,
-        "hidden_dim": 512,
-        "n_decoder_layers": 6,
-        "n_heads": 8,
-        "vision_encoder": "resnet18",
-        "alignment_projection_dim": 512,
-    },
-    # Code, MDT-V with frozen Voltron encoders, sigma by AdaLN (inner model 22.5M).
-    "code_mdtv": {
-        **_CODE,
-        "hidden_dim": 384,
-        "n_decoder_layers": 4,
-        "n_heads": 8,
-        "vision_encoder": "voltron",
-        "alignment_projection_dim": 384,
-    },
-    # State observations (robot_obs and scene_obs as tokens) and goal states instead of goal images.
-    "cpu": {**_CPU, "vision_encoder": "none", "goal_image_encoder": "state"},
-    # Both cameras through ResNet-18s trained from scratch; goal images through the static one.
-    "cpu_image": {**_CPU, "vision_encoder": "resnet18", "goal_image_encoder": "resnet18"},
-}
+from .presets import PRESETS
 
 VISION_ENCODERS = ("voltron", "resnet18", "clip", "none")
 LANGUAGE_ENCODERS = ("clip", "sentence_transformer")
@@ -203,19 +123,19 @@ class MDTConfig(PreTrainedConfig):
     sentence_encoder_path: str | None = None
     max_text_tokens: int = 77  # CLIP's context length
 
-    # EDM diffusion (docs/mdt.md, Karras et al. 2022).
-    sigma_data: float = 0.5
-    sigma_min: float = 1e-3  # sampling; the code evaluates ABCD checkpoints with 1.0
-    sigma_max: float = 80.0
-    train_noise_loc: float = math.log(0.5)  # truncated log-logistic training noise
-    train_noise_scale: float = 0.5
-    train_sigma_min: float = 1e-3
-    train_sigma_max: float = 80.0
-    num_inference_steps: int = 10
-    sampler: str = "ddim"
-    noise_schedule: str = "exponential"
-    karras_rho: float = 7.0  # Karras et al. 2022, eq. 5; used by noise_schedule="karras"
-    ancestral_eta: float = 1.0
+    # EDM diffusion (docs/mdt.md, Karras et al. 2022); the values and their sources are in edm.py.
+    sigma_data: float = SIGMA_DATA
+    sigma_min: float = SAMPLING_SIGMA_MIN  # sampling; the code evaluates ABCD checkpoints with 1.0
+    sigma_max: float = SAMPLING_SIGMA_MAX
+    train_noise_loc: float = TRAIN_NOISE_LOC  # truncated log-logistic training noise
+    train_noise_scale: float = TRAIN_NOISE_SCALE
+    train_sigma_min: float = TRAIN_SIGMA_MIN
+    train_sigma_max: float = TRAIN_SIGMA_MAX
+    num_inference_steps: int = 10  # MDT code: 10 denoising steps
+    sampler: str = "ddim"  # MDT code's default sampler
+    noise_schedule: str = "exponential"  # MDT code's default schedule
+    karras_rho: float = KARRAS_RHO  # used by noise_schedule="karras"
+    ancestral_eta: float = 1.0  # k-diffusion's default; used by sampler="euler_ancestral"
 
     # EMA of the weights (docs/mdt.md: decay 1 - (1 + step)^(-2/3), capped at 0.9999).
     use_ema: bool = True

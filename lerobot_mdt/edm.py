@@ -19,6 +19,8 @@ TRAIN_NOISE_SCALE = 0.5  # MDT code: log-logistic scale 0.5
 TRAIN_SIGMA_MIN = 1e-3  # MDT code: training noise truncated to [0.001, 80]
 TRAIN_SIGMA_MAX = 80.0
 KARRAS_RHO = 7.0  # Karras et al. 2022, eq. 5: rho = 7
+SAMPLING_SIGMA_MAX = 80.0  # MDT code: sampling starts from N(0, 80^2 I)
+SAMPLING_SIGMA_MIN = 1e-3  # ours: the training noise's lower bound (the code evaluates ABCD with 1.0)
 
 
 def _expand_like(sigma: Tensor, x: Tensor) -> Tensor:

@@ -8,7 +8,7 @@ import pytest
 from calvin_checkout_standin import write_standin_checkout
 from test_env_eval import RecordingPolicy, run_rollout
 
-from gym_calvin import env as env_module
+from gym_calvin import episodes
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.chains import LONG_HORIZON
@@ -144,7 +144,7 @@ def test_env_config_passes_the_checkout(checkout):
 
 
 def test_lerobot_rollout_runs_chains_in_calvin_mode(checkout, monkeypatch, closing):
-    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
     config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state", calvin_env_path=str(checkout))
     vec = closing(config.create_envs(n_envs=2)["calvin"][0])
     assert all(env.unwrapped.calvin_env_path == str(checkout.resolve()) for env in vec.envs)

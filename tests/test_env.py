@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from gym_calvin import env as env_module
-from gym_calvin.env import FREE_PLAY, CalvinEnv
+from gym_calvin import episodes
+from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
+from gym_calvin.episodes import FREE_PLAY
 from gym_calvin.lerobot_compat import ConfigError
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -387,7 +388,7 @@ def test_a_chain_starts_from_calvins_start_state_whatever_the_seed(closing):
 
 def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):
     env = closing(CalvinEnv(task=LONG_HORIZON, obs_type="state"))
-    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
     _, info = env.reset(seed=5)
     described = []
     for _ in range(5):
@@ -426,3 +427,13 @@ def test_unversioned_gym_ids_make_the_latest_version_with_a_warning(closing):
     with pytest.warns(UserWarning, match="latest versioned environment `gym_calvin/turn_on_led-v0`"):
         env = closing(gym.make("gym_calvin/turn_on_led", obs_type="state"))
     assert env.spec.id == "gym_calvin/turn_on_led-v0" and env.unwrapped.task == "turn_on_led"
+
+
+def test_each_env_task_has_its_episode_kind():
+    assert isinstance(episodes.make_episode(LONG_HORIZON), episodes.ChainEpisode)
+    assert isinstance(episodes.make_episode(FREE_PLAY), episodes.FreePlay)
+    task = episodes.make_episode("open_drawer")
+    assert isinstance(task, episodes.TaskEpisode) and task.subtasks == ("open_drawer",)
+    assert task.current_subtask == "open_drawer" and not task.is_success
+    with pytest.raises(ValueError, match="Unknown task 'open_the_fridge'"):
+        episodes.make_episode("open_the_fridge")

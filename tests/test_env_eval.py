@@ -9,7 +9,7 @@ import torch
 from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 from lerobot.scripts.lerobot_eval import rollout
 
-from gym_calvin import env as env_module
+from gym_calvin import episodes
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig, parse_tasks
 from gym_calvin.goal_images import GoalImages
@@ -61,7 +61,7 @@ def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins(closin
 
 def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch, closing):
     """Every subtask succeeds at once: the policy must see the chain's 5 sentences in order."""
-    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
     chains = get_sequences()
     envs = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state").create_envs(n_envs=2)
     assert list(envs) == ["calvin"] and list(envs["calvin"]) == [0]
@@ -155,7 +155,7 @@ def test_image_goal_shows_the_task_done_and_replaces_the_instruction(closing):
 
 def test_chain_goal_image_switches_with_the_subtask_and_is_rendered_when_it_starts(monkeypatch, closing):
     """Subtask switches show the next goal, rendered only then; the goals come from a stub renderer here."""
-    monkeypatch.setattr(env_module, "is_task_done", lambda task, start, now: True)
+    monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
     env = closing(GoalImages(CalvinEnv(task=LONG_HORIZON, obs_type="state")))
     started, rendered = [], []
 

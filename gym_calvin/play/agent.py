@@ -34,7 +34,8 @@ from gym_calvin.data.dataset import (
     STATIC_IMAGE,
     LanguageWindow,
 )
-from gym_calvin.env import FREE_PLAY, CalvinEnv
+from gym_calvin.env import CalvinEnv
+from gym_calvin.episodes import FREE_PLAY
 from gym_calvin.play.motion import Hand, bounded_step, rel_action
 from gym_calvin.play.plans import FAMILY_PLANS
 from gym_calvin.play.scene_queries import FAMILY_FEASIBILITY
