@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from gym_calvin.lerobot_compat import run_lerobot_train
+
 
 class InMemoryStateDataset(Dataset):
     """The frames of a camera-free `LeRobotDataset` as arrays, served item for item exactly as the
@@ -85,11 +87,7 @@ def in_memory(datasets: tuple) -> tuple:
 
 
 def main() -> None:
-    from lerobot.scripts import lerobot_train
-
-    make_datasets = lerobot_train.make_train_eval_datasets
-    lerobot_train.make_train_eval_datasets = lambda cfg: in_memory(make_datasets(cfg))
-    lerobot_train.main()
+    run_lerobot_train(in_memory)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ from pathlib import Path
 import torch
 
 from lerobot_mdt.benchmark.measure import measure_inference, measure_mdt_reuse, measure_training
-from lerobot_mdt.benchmark.policies import FULL, POLICIES, QUICK, Sizes
+from lerobot_mdt.benchmark.policies import FULL, QUICK, Sizes
+from lerobot_mdt.benchmark.registry import POLICIES
 from lerobot_mdt.benchmark.report import compute_ratios, load_average, machine_info, markdown, targets
 from lerobot_mdt.benchmark.timing import Timer, measure_matmul
 

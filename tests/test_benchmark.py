@@ -8,7 +8,8 @@ from script_loader import load_script
 
 from gym_calvin.env_benchmark import measure_env, measure_goal_resets
 from lerobot_mdt.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
-from lerobot_mdt.benchmark.policies import POLICIES, QUICK
+from lerobot_mdt.benchmark.policies import QUICK
+from lerobot_mdt.benchmark.registry import POLICIES
 from lerobot_mdt.benchmark.report import compute_ratios, markdown, targets
 
 
