@@ -94,6 +94,13 @@ def test_a_file_pybullet_cannot_load_is_named(closing, checkout):
         make_env(closing, checkout)
 
 
+def test_a_robot_urdf_without_a_panda_joint_is_named(closing, checkout):
+    urdf = checkout / "data" / "franka_panda" / "panda_longer_finger.urdf"
+    urdf.write_text(urdf.read_text().replace('"panda_joint4"', '"elbow"'))
+    with pytest.raises(CheckoutError, match=r"panda_longer_finger.urdf: the Panda URDF has no .*panda_joint4"):
+        make_env(closing, checkout)
+
+
 def test_a_missing_config_value_is_named(checkout):
     path = checkout / "conf" / "robot" / "panda.yaml"
     path.write_text(path.read_text().replace("tcp_link_id: 13\n", ""))

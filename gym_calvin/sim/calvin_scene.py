@@ -56,11 +56,16 @@ class CalvinPanda(PandaRobot):
 
     gripper_max_velocity = FINGER_MAX_VELOCITY
     wrap_target = False
+    urdf_error = CheckoutError
 
     def __init__(self, client, config: RobotConfig):
         self.config = config
         self.gripper_forces = (config.gripper_force / 100, config.gripper_force)  # calvin_env control_gripper
         super().__init__(client)
+
+    @property
+    def urdf_name(self) -> str:
+        return str(self.config.urdf)
 
     def _load_body(self) -> int:
         config = self.config

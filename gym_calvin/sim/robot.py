@@ -78,6 +78,8 @@ class PandaRobot:
     # calvin_env lets them run, and a wrap rounds them).
     wrap_target = True
     neutral_joints = NEUTRAL_JOINTS
+    urdf_error: type[Exception] = RuntimeError  # raised for a URDF without the Panda's joints and links
+    urdf_name = "our Panda"
 
     def __init__(self, client):
         self._p = client
@@ -85,6 +87,10 @@ class PandaRobot:
         joints = {client.getJointInfo(self.uid, i)[1].decode(): i for i in range(client.getNumJoints(self.uid))}
         links = {client.getJointInfo(self.uid, i)[12].decode(): i for i in range(client.getNumJoints(self.uid))}
         self._joints, self._links = joints, links
+        missing = [name for name in (*ARM_JOINT_NAMES, *FINGER_JOINT_NAMES) if name not in joints]
+        missing += [name for name in (HAND_LINK_NAME,) if name not in links]
+        if missing:
+            raise self.urdf_error(f"{self.urdf_name}: the Panda URDF has no joint or link named {missing}")
         self.arm_joints = tuple(joints[name] for name in ARM_JOINT_NAMES)
         self.finger_joints = tuple(joints[name] for name in FINGER_JOINT_NAMES)
         self.hand_link = links[HAND_LINK_NAME]
