@@ -39,6 +39,7 @@ GOAL_PROJECTIONS = ("linear", "mlp")
 GOAL_MODALITIES = ("both", "language_only", "vision_only")
 SAMPLER_NAMES = ("ddim", "euler", "euler_ancestral", "heun")
 SCHEDULE_NAMES = ("exponential", "karras", "linear")
+ATTENTION_BACKENDS = ("auto", "math")
 
 
 @PreTrainedConfig.register_subclass("mdt")
@@ -95,6 +96,10 @@ class MDTConfig(PreTrainedConfig):
     resid_dropout: float | None = None  # preset; published 0.1
     mlp_dropout: float | None = None  # preset; published 0.05
     embed_dropout: float = 0.0  # docs/mdt.md ("input 0")
+    # PyTorch's attention kernel: "auto" (its own choice, a flash kernel on the CPU) or "math" (matmuls
+    # and a softmax), faster for MDT's few tokens on a CPU with two threads (BENCHMARKS.md, "Training
+    # throughput"); the main job sets it on the CPU.
+    attention_backend: str = "auto"
 
     # Observation encoders.
     vision_encoder: str | None = None
@@ -223,6 +228,7 @@ class MDTConfig(PreTrainedConfig):
             "noise_schedule": SCHEDULE_NAMES,
             "goal_modalities": GOAL_MODALITIES,
             "goal_sampling": GOAL_SAMPLINGS,
+            "attention_backend": ATTENTION_BACKENDS,
         }
         for name, valid in choices.items():
             if getattr(self, name) not in valid:

@@ -43,6 +43,7 @@ from .ema import ema_decay, update_ema
 from .encoders import ClipImageTower, FrozenEncoder, VoltronTower
 from .goal_conditioning import GoalConditioning, rename_legacy_keys
 from .model_mdt import MDTModel, count_parameters
+from .transformer import attention_kernels
 
 
 class MDTPolicy(PreTrainedPolicy):
@@ -92,7 +93,9 @@ class MDTPolicy(PreTrainedPolicy):
         self.denoiser = EDMDenoiser(config)
         self._register_load_state_dict_pre_hook(lambda state, prefix, *_: rename_legacy_keys(state, prefix, "goals"))
         if config.compile_model:
-            self.model.compile()
+            # The policy calls the transformer stacks, not MDTModel.forward: compile those.
+            self.model.encoder.compile()
+            self.model.decoder.compile()
         logging.info(
             "MDT (preset %s): %s trainable parameters, %s frozen%s",
             config.preset,
@@ -183,6 +186,10 @@ class MDTPolicy(PreTrainedPolicy):
         """(B, chunk_size, action_dim). Noise-independent work (towers, observation and goal tokens,
         and with AdaLN the whole encoder, the decoder's cross-attention keys and values and the
         modulations of the schedule's sigmas) runs once per chunk, not once per denoising step."""
+        with attention_kernels(self.config.attention_backend):
+            return self._predict_action_chunk(batch)
+
+    def _predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
         model = self.acting_model()
         obs_tokens = model.observation_tokens(*self.observation_inputs(batch, augment=False))
         goal_token = self.goals.goal_tokens(model, batch, obs_tokens.shape[0])
@@ -203,6 +210,10 @@ class MDTPolicy(PreTrainedPolicy):
         samples, also the language goal; the two passes' mean losses are weighted
         1 : language_loss_weight (1.0 mirrors the code's 50/50 language/image sub-batches). An InfoNCE
         aligns the labelled samples' goal-aware tokens under the two goals."""
+        with attention_kernels(self.config.attention_backend):
+            return self._loss(batch, reduction)
+
+    def _loss(self, batch: dict[str, Tensor], reduction: str) -> tuple[Tensor, dict]:
         c = self.config
         actions = batch[ACTION]
         if not torch.isfinite(actions).all():

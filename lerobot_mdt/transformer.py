@@ -4,11 +4,13 @@ No positional embeddings live here: the encoder is permutation equivariant and t
 of order is its causal mask; the caller adds positions to the tokens if it wants them.
 """
 
+import contextlib
 import math
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 ATTN_DROPOUT = 0.3  # MDT paper and code: attention dropout 0.3
 RESID_DROPOUT = 0.1  # MDT paper and code: residual dropout 0.1
@@ -16,6 +18,16 @@ MLP_DROPOUT = 0.05  # MDT paper and code: MLP dropout 0.05
 MLP_MULT = 4  # MDT: MLP hidden width 4x (GPT-2)
 INIT_STD = 0.02  # MDT / nanoGPT: N(0, 0.02) weight init
 SINUSOID_MAX_PERIOD = 10_000.0  # Vaswani et al. 2017; MDT code's sinusoidal sigma embedding
+
+
+def attention_kernels(backend: str) -> contextlib.AbstractContextManager:
+    """Where `scaled_dot_product_attention` runs: "auto" (PyTorch's choice) or "math" (matmuls and a
+    softmax; for a few tokens on a CPU the flash kernel's per-call cost outweighs its gain)."""
+    if backend == "math":
+        return sdpa_kernel(SDPBackend.MATH)
+    if backend != "auto":
+        raise ValueError(f"unknown attention backend {backend!r}; valid: auto, math")
+    return contextlib.nullcontext()
 
 
 class Attention(nn.Module):
