@@ -414,3 +414,18 @@ def test_a_checkpoint_with_the_former_top_level_goal_towers_loads_and_acts_the_s
     expected = policy.predict_action_chunk(batch)
     torch.manual_seed(0)
     assert torch.equal(loaded.predict_action_chunk(batch), expected)
+
+
+def test_the_math_attention_kernel_computes_what_the_default_does():
+    policy, pre, _ = tiny_policy("cpu")
+    math_policy = MDTPolicy(tiny_config("cpu", attention_backend="math"))
+    math_policy.load_state_dict(policy.state_dict())
+    batch = pre(raw_batch(policy.config, batch_size=2, tasks=["open the drawer", ""]))
+    outputs = []
+    for p in (policy, math_policy):
+        p.eval()
+        torch.manual_seed(0)
+        outputs.append(p.predict_action_chunk(batch))
+    torch.testing.assert_close(outputs[1], outputs[0], rtol=1e-4, atol=1e-4)
+    with pytest.raises(ConfigError, match="attention_backend='flash'"):
+        tiny_config("cpu", attention_backend="flash")
