@@ -156,6 +156,11 @@ class CalvinEnvConfig(EnvConfig):
             "calvin_env_path": self.calvin_env_path,
         }
 
+    def get_env_processors(self):
+        """LeRobot's identity pipelines: `features_map` already names every observation with LeRobot's
+        keys, and the env takes the policy's actions as they are (in `action_mode`)."""
+        return super().get_env_processors()
+
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """{"calvin": {0: chains}} for long_horizon, else {"calvin_tasks": {TASK_NAMES index: task}}.
 

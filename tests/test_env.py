@@ -403,6 +403,8 @@ def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):
 
 def test_env_config_features_and_parallel_envs(closing):
     config = CalvinEnvConfig(obs_type="state")
+    preprocessor, postprocessor = config.get_env_processors()
+    assert len(preprocessor.steps) == 0 and len(postprocessor.steps) == 0, "the env's keys are LeRobot's already"
     assert config.episode_length == 5 * SUBTASK_MAX_STEPS
     assert set(config.features) == {"action", "agent_pos", "environment_state"}
     assert set(config.features) <= set(config.features_map)
