@@ -167,6 +167,8 @@ def test_the_play_agent_and_goal_images_act_in_the_checkouts_scene(checkout, clo
     env.reset(seed=0)
     agent = PlayAgent(env, np.random.default_rng(0))
     assert agent.env.tabletop.bodies.desk == 5  # CALVIN's table, loaded after the robot, its cylinder and 3 blocks
+    assert agent.robot_lags, "calvin_env's robot: a carried block's crossing waits for the hand"
+    assert not PlayAgent(closing(CalvinEnv(task="free_play", obs_type="state")), np.random.default_rng(0)).robot_lags
     goals = closing(GoalImages(CalvinEnv(obs_type="state", calvin_env_path=str(checkout))))
     assert goals._renderer._env.calvin_env_path == str(checkout.resolve())
 

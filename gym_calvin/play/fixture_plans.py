@@ -74,7 +74,9 @@ def approach_front(
     `ahead` in front of the pregrasp's), turning to `rotation` and setting `gripper` (None:
     as it is) on the way, then come to it."""
     via = np.array([pregrasp[0], min(agent.cmd.pos[1] - back, pregrasp[1] - ahead), max(pregrasp[2], agent.cmd.pos[2])])
-    yield from agent.move(via, rotation, gripper, settle=False)
+    # calvin_env's robot follows a turning hand slowly: a hand carrying a block (gripper None) that went
+    # on before reaching the crossing would cut the corner over the desk's front edge.
+    yield from agent.move(via, rotation, gripper, settle=gripper is None and agent.robot_lags)
     yield from agent.move(pregrasp)
 
 
