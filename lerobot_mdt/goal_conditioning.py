@@ -31,9 +31,6 @@ from .encoders import ClipImageTower, ClipTextTower, SentenceTower
 from .goals import PlayGoals
 from .model_mdt import MDTModel
 
-# Where these lived when they were the policy's own (checkpoints saved before are read with them).
-LEGACY_PREFIXES = ("language_tower.", "goal_image_tower.", "goal_mean_", "goal_std_")
-
 
 class GoalConditioning(nn.Module):
     """Frozen goal towers, goal-state statistics, the sentence cache and play goals of one MDT policy."""
@@ -190,12 +187,3 @@ class GoalConditioning(nn.Module):
             language = model.language_goal_token(self.text_embeddings(batch, idx))
             tokens = language if tokens is None else tokens.index_copy(0, idx, language)
         return tokens
-
-
-def rename_legacy_keys(state_dict: dict, prefix: str, goals_name: str) -> None:
-    """Move a checkpoint's goal towers and goal-state statistics, saved at the policy's top level
-    before they moved into `GoalConditioning`, under `goals_name` (in place; a load_state_dict hook)."""
-    for key in list(state_dict):
-        local = key[len(prefix) :]
-        if key.startswith(prefix) and local.startswith(LEGACY_PREFIXES):
-            state_dict[f"{prefix}{goals_name}.{local}"] = state_dict.pop(key)

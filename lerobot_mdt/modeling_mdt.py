@@ -5,8 +5,9 @@ frozen encoders) with observation tokens (one per camera or state vector); a cau
 a chunk of actions with EDM, cross-attending to every encoder token. On samples that carry both goal
 modalities, a symmetric InfoNCE aligns the encoder's goal-aware token under the two goals.
 
-The pieces: `MDTModel` (model_mdt.py) is the trained network, `GoalConditioning`
-(goal_conditioning.py) makes the goal tokens, `EDMDenoiser` (denoiser.py) is EDM's preconditioning,
+The pieces: `MDTModel` (model_mdt.py) is the trained network, `ObservationInputs`
+(observations.py) reads the cameras and states, `GoalConditioning` (goal_conditioning.py) makes the
+goal tokens, `EDMDenoiser` (denoiser.py) is EDM's preconditioning,
 loss and sampler, and `batch_inputs` checks the batch. Goals arrive in the batch: a sample's `task`
 string when non-empty, else its goal frame, which `lerobot_mdt.goals` samples from the dataset
 during training.
@@ -20,7 +21,7 @@ from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot.utils.constants import ACTION
 from torch import Tensor
 
 from .batch_inputs import (
@@ -28,11 +29,7 @@ from .batch_inputs import (
     GOAL_IMAGE,
     GOAL_STATE,
     TASK,
-    checked_image,
-    checked_state,
     language_mask,
-    module_name,
-    prepare_image,
     same_goal,
     select_rows,
 )
@@ -40,10 +37,30 @@ from .configuration_mdt import MDTConfig
 from .contrastive import symmetric_info_nce
 from .denoiser import EDMDenoiser
 from .ema import ema_decay, update_ema
-from .encoders import ClipImageTower, FrozenEncoder, VoltronTower
-from .goal_conditioning import GoalConditioning, rename_legacy_keys
+from .goal_conditioning import GoalConditioning
 from .model_mdt import MDTModel, count_parameters
+from .observations import ObservationInputs
 from .transformer import attention_kernels
+
+# Where a checkpoint saved before the goal conditioning and the observation inputs became modules of
+# their own kept their weights: at the policy's top level.
+LEGACY_OWNERS = {
+    "language_tower.": "goals",
+    "goal_image_tower.": "goals",
+    "goal_mean_": "goals",
+    "goal_std_": "goals",
+    "vision_tower.": "observations",
+}
+
+
+def rename_legacy_keys(state_dict: dict, prefix: str) -> None:
+    """Move a former checkpoint's top-level goal towers, goal-state statistics and vision tower under
+    the modules that own them now (in place; a load_state_dict hook)."""
+    for key in list(state_dict):
+        local = key[len(prefix) :]
+        owner = next((o for start, o in LEGACY_OWNERS.items() if local.startswith(start)), None)
+        if key.startswith(prefix) and owner is not None:
+            state_dict[f"{prefix}{owner}.{local}"] = state_dict.pop(key)
 
 
 class MDTPolicy(PreTrainedPolicy):
@@ -72,18 +89,14 @@ class MDTPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        self.camera_keys = config.used_camera_keys
-        used = ((OBS_STATE, config.use_state), (OBS_ENV_STATE, config.use_env_state))
-        self.state_keys = [key for key, use in used if use and key in config.input_features]
-
         clip_pretrained = config.clip_pretrained if load_frozen_weights else None
-        self.vision_tower = self._build_vision_tower(config, clip_pretrained, load_frozen_weights)
+        self.observations = ObservationInputs(config, clip_pretrained, load_frozen_weights)
+        self.camera_keys, self.state_keys = self.observations.camera_keys, self.observations.state_keys
         self.goals = GoalConditioning(config, self.camera_keys, clip_pretrained, dataset_stats, dataset_meta)
-        tower_dim = None if self.vision_tower is None else self.vision_tower.embed_dim
         self.model = MDTModel(
             config,
-            camera_dims={key: tower_dim for key in self.camera_keys},
-            state_dims={key: config.input_features[key].shape[0] for key in self.state_keys},
+            camera_dims=self.observations.camera_dims,
+            state_dims=self.observations.state_dims,
             language_dim=self.goals.language_tower.embed_dim,
             image_goal_dim=self.goals.goal_frame_dim,
             action_dim=config.action_feature.shape[0],
@@ -91,7 +104,7 @@ class MDTPolicy(PreTrainedPolicy):
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         self.denoiser = EDMDenoiser(config)
-        self._register_load_state_dict_pre_hook(lambda state, prefix, *_: rename_legacy_keys(state, prefix, "goals"))
+        self._register_load_state_dict_pre_hook(lambda state, prefix, *_: rename_legacy_keys(state, prefix))
         if config.compile_model:
             # The policy calls the transformer stacks, not MDTModel.forward: compile those.
             self.model.encoder.compile()
@@ -116,21 +129,11 @@ class MDTPolicy(PreTrainedPolicy):
             policy.goals.use_dataset_stats(kwargs["dataset_stats"])
         return policy
 
-    @staticmethod
-    def _build_vision_tower(config: MDTConfig, clip_pretrained: str | None, load_voltron: bool) -> FrozenEncoder | None:
-        """One frozen tower shared by all cameras (frozen copies per camera would be identical)."""
-        if config.vision_encoder == "voltron":
-            checkpoint = config.voltron_path if load_voltron else None
-            return VoltronTower(checkpoint, config.static_image_size, config.voltron_dim)
-        if config.vision_encoder == "clip":
-            return ClipImageTower(config.clip_vision_model, clip_pretrained)
-        return None
-
     def trainable_parameter_count(self) -> int:
         return count_parameters(self.model, True)
 
     def frozen_parameter_count(self) -> int:
-        towers = (self.vision_tower, self.goals.language_tower, self.goals.goal_image_tower)
+        towers = (self.observations.vision_tower, self.goals.language_tower, self.goals.goal_image_tower)
         return sum(count_parameters(m, False) for m in towers if m is not None)
 
     # LeRobot interface ---------------------------------------------------------------------------
@@ -191,7 +194,7 @@ class MDTPolicy(PreTrainedPolicy):
 
     def _predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
         model = self.acting_model()
-        obs_tokens = model.observation_tokens(*self.observation_inputs(batch, augment=False))
+        obs_tokens = model.observation_tokens(*self.observations(batch, augment=False))
         goal_token = self.goals.goal_tokens(model, batch, obs_tokens.shape[0])
         sigmas = self.denoiser.sampling_sigmas(obs_tokens.device)
         cache = None
@@ -236,7 +239,7 @@ class MDTPolicy(PreTrainedPolicy):
             )
         pad = batch.get(f"{ACTION}_is_pad")
         valid = torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device) if pad is None else ~pad
-        obs_tokens = self.model.observation_tokens(*self.observation_inputs(batch, augment=True))
+        obs_tokens = self.model.observation_tokens(*self.observations(batch, augment=True))
 
         # Like the code's two sub-batches: the mean loss of the goal-frame pass and the mean loss of
         # the language pass are averaged 1 : language_loss_weight, whatever the label density.
@@ -278,22 +281,6 @@ class MDTPolicy(PreTrainedPolicy):
         return loss, info
 
     # Pieces ----------------------------------------------------------------------------------
-
-    def observation_inputs(self, batch: dict[str, Tensor], augment: bool) -> tuple[dict, dict]:
-        """What `MDTModel.observation_tokens` takes: per camera its image (through the frozen vision
-        tower, if any) and per used state its vector, keyed by module name."""
-        cameras = {}
-        for key in self.camera_keys:
-            images = checked_image(batch, key, self.config, self.camera_keys)
-            images = prepare_image(images, key, self.config, augment and self.training)
-            if self.vision_tower is not None:
-                with torch.no_grad():
-                    images = self.vision_tower(images)
-                if images.ndim == 2:  # a CLIP embedding (B, E): one token per camera
-                    images = images.unsqueeze(1)
-            cameras[module_name(key)] = images
-        states = {module_name(key): checked_state(batch, key, self.config) for key in self.state_keys}
-        return cameras, states
 
     def _goal_frame_rows(self, batch_size: int, device: torch.device) -> Tensor | None:
         """The samples the goal-frame pass denoises: all (None), or a random `image_goal_fraction` of them."""

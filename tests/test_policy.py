@@ -388,8 +388,9 @@ def test_a_missing_sentence_encoder_names_the_fix(tmp_path):
 
 
 def test_a_checkpoint_with_the_former_top_level_goal_towers_loads_and_acts_the_same(tmp_path):
-    """Checkpoints saved before the goal towers and goal-state statistics moved into
-    `policy.goals` kept them at the policy's top level: they load into the same policy."""
+    """Checkpoints saved before the goal towers and goal-state statistics moved into `policy.goals`,
+    and the vision tower into `policy.observations`, kept them at the policy's top level: they load
+    into the same policy."""
     from safetensors.torch import load_file, save_file
 
     def stats(shift):
@@ -398,12 +399,17 @@ def test_a_checkpoint_with_the_former_top_level_goal_towers_loads_and_acts_the_s
             for key, dim in (("observation.state", 15), ("observation.environment_state", 24))
         }
 
-    config = tiny_config("cpu", language_encoder="clip", goal_modalities="both")
+    config = tiny_config(
+        "cpu_image", vision_encoder="clip", goal_image_encoder="clip", language_encoder="clip", goal_modalities="both"
+    )
     policy = MDTPolicy(config, dataset_stats=stats(2.0)).eval()
     policy.save_pretrained(tmp_path)
     weights = tmp_path / "model.safetensors"
-    legacy = {key.removeprefix("goals."): value for key, value in load_file(weights).items()}
+    legacy = {
+        key.removeprefix("goals.").removeprefix("observations."): value for key, value in load_file(weights).items()
+    }
     assert any(k.startswith("language_tower.clip.") for k in legacy) and "goal_mean_state" in legacy
+    assert any(k.startswith("vision_tower.") for k in legacy)
     save_file(legacy, weights)
     loaded = MDTPolicy.from_pretrained(tmp_path).eval()
     for name, tensor in policy.state_dict().items():

@@ -52,7 +52,7 @@ def mdt_chunk_without_reuse(policy, batch: dict) -> Tensor:
     model = policy.acting_model()
 
     def network(x_in: Tensor, c_noise: Tensor, sigma: Tensor) -> Tensor:
-        obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+        obs_tokens = model.observation_tokens(*policy.observations(batch, augment=False))
         policy.goals.clear_text_cache()
         goal_token = policy.goals.goal_tokens(model, batch, obs_tokens.shape[0])
         context = model.context(goal_token, obs_tokens, c_noise if model.sigma_token else None)
@@ -67,7 +67,7 @@ def mdt_chunk_without_decoder_cache(policy, batch: dict) -> Tensor:
     the cross-attention keys/values and the AdaLN modulations recomputed at every step."""
     model = policy.acting_model()
     policy.goals.clear_text_cache()
-    obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+    obs_tokens = model.observation_tokens(*policy.observations(batch, augment=False))
     context = model.context(policy.goals.goal_tokens(model, batch, obs_tokens.shape[0]), obs_tokens, None)
 
     def network(x_in: Tensor, c_noise: Tensor, sigma: Tensor) -> Tensor:
@@ -91,7 +91,7 @@ def measure_mdt_reuse(bench: Bench, timer: Timer, repeats: int) -> dict:
     def encode():
         """The noise-independent work MDT does once per chunk."""
         policy.goals.clear_text_cache()
-        obs_tokens = model.observation_tokens(*policy.observation_inputs(batch, augment=False))
+        obs_tokens = model.observation_tokens(*policy.observations(batch, augment=False))
         goal_token = policy.goals.goal_tokens(model, batch, obs_tokens.shape[0])
         state["obs"], state["goal"] = obs_tokens, goal_token
         state["context"] = None if model.sigma_token else model.context(goal_token, obs_tokens, None)
