@@ -7,10 +7,9 @@ modalities, a symmetric InfoNCE aligns the encoder's goal-aware token under the 
 
 The pieces: `MDTModel` (model_mdt.py) is the trained network, `ObservationInputs`
 (observations.py) reads the cameras and states, `GoalConditioning` (goal_conditioning.py) makes the
-goal tokens, `EDMDenoiser` (denoiser.py) is EDM's preconditioning,
-loss and sampler, and `batch_inputs` checks the batch. Goals arrive in the batch: a sample's `task`
-string when non-empty, else its goal frame, which `lerobot_mdt.goals` samples from the dataset
-during training.
+goal tokens, `EDMDenoiser` (denoiser.py) is EDM's preconditioning, loss and sampler, and
+`batch_inputs` checks the batch. Goals arrive in the batch: a sample's `task` string when non-empty,
+else its goal frame, which `lerobot_mdt.goals` samples from the dataset during training.
 """
 
 from __future__ import annotations
