@@ -24,7 +24,7 @@ step() { echo "== $*"; }
 
 step "build both wheels"
 rm -rf build distributions/lerobot_env_calvin/build  # setuptools' staging: no stale module gets in
-.venv/bin/python -m pip wheel --quiet --no-deps --no-build-isolation -w "$work/dist" \
+.venv/bin/python -m pip wheel --quiet --no-deps -w "$work/dist" \
   distributions/lerobot_env_calvin .
 env_wheel=$(ls "$work"/dist/lerobot_env_calvin-*.whl)
 mdt_wheel=$(ls "$work"/dist/lerobot_policy_mdt-*.whl)
