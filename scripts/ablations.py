@@ -40,8 +40,9 @@ from lerobot_mdt.encoders import resolve_sentence_encoder
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import main as main_job  # noqa: E402  (scripts/ is not a package: the main job's own module)
 
-# RESULTS.md, "Goal modalities": at the same training time, language only runs twice the steps of both goal
-# passes, with CALVIN's windows and with the whole attempt as the window.
+# The default step costs, in language-only MDT steps, measured on the 2-core AMD EPYC (other machines:
+# --both-passes-step-cost / --peer-step-cost). RESULTS.md, "Goal modalities": at the same training time,
+# language only runs twice the steps of both goal passes, with CALVIN's windows and with the whole attempt.
 BOTH_PASSES_STEP_COST = 2.0
 
 # Row name -> (goal modalities, MDTConfig fields, training seed).
@@ -82,13 +83,29 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--eval-seed", type=int, default=DEFAULT_SEED, help="1500: validation chains 500-599")
     parser.add_argument("--action-mode", choices=tuple(ACTION_MODES), default="relative")
     parser.add_argument("--language-windows", choices=LANGUAGE_WINDOWS, default="attempt")
-    return parser.parse_args(argv)
+    parser.add_argument(
+        "--both-passes-step-cost",
+        type=float,
+        default=BOTH_PASSES_STEP_COST,
+        help="a both-goal-pass step in language-only steps: those rows train --steps / this (measured here: 2.0)",
+    )
+    parser.add_argument(
+        "--peer-step-cost",
+        type=float,
+        default=PEER_STEP_COST,
+        help="a multi_task_dit step in language-only MDT steps: the peer trains --steps / this (measured here: 1.7)",
+    )
+    args = parser.parse_args(argv)
+    for name in ("both_passes_step_cost", "peer_step_cost"):
+        if getattr(args, name) <= 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive")
+    return args
 
 
 def row_argv(args: argparse.Namespace, row: str, dataset: Path) -> list[str]:
     """The main job's arguments for one row."""
     goals, fields, seed = ROWS[row]
-    steps = args.steps if goals == "language_only" else round(args.steps / BOTH_PASSES_STEP_COST)
+    steps = args.steps if goals == "language_only" else round(args.steps / args.both_passes_step_cost)
     return [
         f"--output-dir={args.output_dir / row}",
         f"--dataset={dataset}",
@@ -111,7 +128,7 @@ def peer_job(args: argparse.Namespace, labelled: Path) -> argparse.Namespace:
         [
             f"--output-dir={args.output_dir / PEER_ROW}",
             f"--dataset={labelled}",
-            f"--steps={round(args.steps / PEER_STEP_COST)}",
+            f"--steps={round(args.steps / args.peer_step_cost)}",
             "--seed=0",
             f"--chains={args.chains}",
             f"--task-episodes={args.task_episodes}",

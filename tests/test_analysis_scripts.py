@@ -128,6 +128,17 @@ def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
     }
 
 
+def test_ablation_step_costs_are_passed_in(tmp_path, dataset_stub):
+    ablations, main = load_script("ablations"), load_script("main")
+    argv = ["--output-dir", str(tmp_path / "out"), "--steps", "6000"]
+    args = ablations.parse_args([*argv, "--both-passes-step-cost", "3", "--peer-step-cost", "2.5"])
+    assert main.parse_args(ablations.row_argv(args, "both", dataset_stub)).steps == 2000
+    assert main.parse_args(ablations.row_argv(args, "language_only", dataset_stub)).steps == 6000
+    assert ablations.peer_job(args, dataset_stub).steps == 2400
+    with pytest.raises(SystemExit):
+        ablations.parse_args([*argv, "--peer-step-cost", "0"])
+
+
 def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path, dataset_stub):
     ablations = load_script("ablations")
     main = load_script("main")
