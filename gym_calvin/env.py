@@ -26,7 +26,7 @@ import numpy as np
 import pybullet
 from gymnasium import spaces
 
-from gym_calvin.episodes import FreePlay, make_episode
+from gym_calvin.episodes import make_episode
 from gym_calvin.protocol import chains, scene_states
 from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -377,9 +377,7 @@ class CalvinEnv(gym.Env):
             self._p.stepSimulation()
         self._scene.update_lights()
 
-        if isinstance(self._episode, FreePlay):  # no oracle to judge: skip the scene's snapshot
-            return self._observation(), 0.0, False, False, self._info()
-        reward, terminated, truncated = self._episode.update(self._scene.scene_state())
+        reward, terminated, truncated = self._episode.update(self._scene.scene_state)
         self._needs_reset = terminated or truncated
         return self._observation(), reward, terminated, truncated, self._info()
 

@@ -8,10 +8,13 @@
 The env's own suite of all tasks (`--env.task=all_tasks` in LeRobot) is one `TaskEpisode` env per task.
 `start` chooses the symbolic start state (None when the caller gives the scene's state itself) and
 `update` judges each step with the current subtask's oracle: reward 1 when it fires, `terminated` once
-every subtask is done, `truncated` when the current one has run out of CALVIN's 360 steps.
+every subtask is done, `truncated` when the current one has run out of CALVIN's 360 steps. It is given
+the scene's snapshot as a function, so that free play, which judges nothing, never takes one.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -55,8 +58,9 @@ class Episode:
     def is_success(self) -> bool:
         return bool(self.subtasks) and self.completed == len(self.subtasks)
 
-    def update(self, state: SceneState) -> tuple[float, bool, bool]:
-        """(reward, terminated, truncated) of a step that ended in `state`."""
+    def update(self, scene_state: Callable[[], SceneState]) -> tuple[float, bool, bool]:
+        """(reward, terminated, truncated) of a step that ended in the state `scene_state()` gives."""
+        state = scene_state()
         if is_task_done(self.current_subtask, self.subtask_start, state):
             self.completed += 1
             self.subtask_steps = 0
@@ -104,7 +108,7 @@ class FreePlay(Episode):
         starts = chains.initial_states()
         return starts[int(rng.integers(len(starts)))]
 
-    def update(self, state: SceneState) -> tuple[float, bool, bool]:
+    def update(self, scene_state: Callable[[], SceneState]) -> tuple[float, bool, bool]:
         return 0.0, False, False
 
 

@@ -38,14 +38,13 @@ class GoalConditioning(nn.Module):
     def __init__(
         self,
         config: MDTConfig,
-        camera_keys: list[str],
         clip_pretrained: str | None,
         dataset_stats: dict | None = None,
         dataset_meta=None,
     ):
         super().__init__()
         self.config = config
-        self.camera_keys = camera_keys
+        self.camera_keys = config.used_camera_keys
         self.state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in config.input_features]
         self.language_tower = (
             ClipTextTower(config.clip_text_model, clip_pretrained)

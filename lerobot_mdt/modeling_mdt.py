@@ -91,7 +91,7 @@ class MDTPolicy(PreTrainedPolicy):
         clip_pretrained = config.clip_pretrained if load_frozen_weights else None
         self.observations = ObservationInputs(config, clip_pretrained, load_frozen_weights)
         self.camera_keys, self.state_keys = self.observations.camera_keys, self.observations.state_keys
-        self.goals = GoalConditioning(config, self.camera_keys, clip_pretrained, dataset_stats, dataset_meta)
+        self.goals = GoalConditioning(config, clip_pretrained, dataset_stats, dataset_meta)
         self.model = MDTModel(
             config,
             camera_dims=self.observations.camera_dims,

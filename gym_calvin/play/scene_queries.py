@@ -17,7 +17,6 @@ from gym_calvin.env import CalvinEnv
 from gym_calvin.protocol import scene_states
 from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE
 from gym_calvin.sim import assets
-from gym_calvin.sim.calvin_scene import CalvinPanda
 from gym_calvin.sim.robot import wrap_to_pi
 from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DRAWER, SLIDE_DOOR, SWITCH
 
@@ -80,9 +79,8 @@ class SceneQueries:
         self.env = env
         self.rng = rng
         self.layout = env.tabletop.layout
-        # calvin_env's Panda (IK on the tcp within null-space bounds) lags behind a commanded path that
-        # turns the hand; plans that need the hand at a waypoint wait for it there.
-        self.robot_lags = isinstance(env.robot, CalvinPanda)
+        # Plans that need the hand at a waypoint wait for it there with a robot that lags a turning path.
+        self.robot_lags = env.robot.lags_turning_paths
         _, parts = assets.desk_parts(self.layout)
         self.parts = {part.name: part for part in parts}
 

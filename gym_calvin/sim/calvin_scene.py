@@ -57,6 +57,8 @@ class CalvinPanda(PandaRobot):
     gripper_max_velocity = FINGER_MAX_VELOCITY
     wrap_target = False
     urdf_error = CheckoutError
+    # IK on the tcp within null-space bounds: the tool lags a commanded path that turns the hand.
+    lags_turning_paths = True
 
     def __init__(self, client, config: RobotConfig):
         self.config = config

@@ -79,6 +79,7 @@ class PandaRobot:
     wrap_target = True
     neutral_joints = NEUTRAL_JOINTS
     urdf_error: type[Exception] = RuntimeError  # raised for a URDF without the Panda's joints and links
+    lags_turning_paths = False  # whether the tool falls behind a commanded path that turns the hand
     urdf_name = "our Panda"
 
     def __init__(self, client):
