@@ -24,12 +24,20 @@ LEFT, RIGHT = ({"axis": axis, "upper": 0.04} for axis in ("0 1 0", "0 -1 0"))
 NEUTRAL_JOINTS = [-1.21779206, 1.03987646, 2.11978261, -2.34205014, -0.87015947, 1.64119353, 0.55344866]
 
 
-def _link(name: str, size: str | None = "0.05 0.05 0.05", mass: float = 1.0, rgba: str = "0.9 0.9 0.9 1") -> str:
+def _link(
+    name: str,
+    size: str | None = "0.05 0.05 0.05",
+    mass: float = 1.0,
+    rgba: str = "0.9 0.9 0.9 1",
+    handle: tuple[str, str] | None = None,
+) -> str:
+    """A link of one box of `size`, and a second box (origin, size) as a handle if given."""
     shape = ""
-    if size is not None:
-        geometry = f'<geometry><box size="{size}"/></geometry>'
-        shape = (
-            f'<visual><geometry><box size="{size}"/></geometry><material name="{name}_m"><color rgba="{rgba}"/>'
+    boxes = [] if size is None else [("0 0 0", size), *([handle] if handle else [])]
+    for xyz, box in boxes:
+        geometry = f'<origin xyz="{xyz}"/><geometry><box size="{box}"/></geometry>'
+        shape += (
+            f'<visual>{geometry}<material name="{name}_m"><color rgba="{rgba}"/>'
             f"</material></visual><collision>{geometry}</collision>"
         )
     inertia = '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/>'
@@ -81,8 +89,10 @@ def table_urdf() -> str:
         ("slide_link", "base__slide", "prismatic", "-1 0 0", 0.35, "0.0 0.0 0.7"),
         ("drawer_link", "base__drawer", "prismatic", "0 0 1", 0.275, "0.2 -0.1 0.4"),
     )
+    # The door and the drawer have a handle 3 cm in front of their face.
+    handles = {"slide_link": ("0 -0.04 0", "0.02 0.03 0.01"), "drawer_link": ("0 -0.04 0", "0.02 0.03 0.01")}
     for link, joint, kind, axis, upper, xyz in movable:
-        parts.append(_link(link, "0.05 0.05 0.05", 0.2))
+        parts.append(_link(link, "0.05 0.05 0.05", 0.2, handle=handles.get(link)))
         parts.append(_joint(joint, kind, "base_link", link, xyz, axis=axis, upper=upper))
     for link, joint, xyz in (
         ("led_link", "base__led", "-0.15 0.2 0.82"),

@@ -24,7 +24,7 @@ from gym_calvin.play.scene_queries import (
 from gym_calvin.protocol import scene_states
 from gym_calvin.sim import assets
 from gym_calvin.sim.robot import wrap_to_pi
-from gym_calvin.sim.state import BLOCK_COLORS, DESK
+from gym_calvin.sim.state import BLOCK_COLORS, DESK, SLIDE_DOOR
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 # Tool x this far inside the cabinet opening: the hand, about 0.2 m wide along the finger axis,
@@ -89,7 +89,7 @@ def _uncover(agent: Hand, color: str) -> Iterator[np.ndarray]:
     as reachable once the door is past its threshold), as far as the hand needs."""
     x = float(agent.block(color).pos[0])
     slack = CABINET_GRASP_CLEARANCE - CABINET_GRASP_SIDE
-    door_lo, door_hi = agent.layout.door_x
+    door_lo, door_hi = agent.geometry.door_x
     # The door spans door_x - slider: the hand reaches the block left of the door while
     # slider <= left_max, right of it while slider >= right_min.
     left_max, right_min = door_lo - slack - x, door_hi + slack - x
@@ -101,7 +101,7 @@ def _uncover(agent: Hand, color: str) -> Iterator[np.ndarray]:
     else:
         target = right_min + agent.rng.uniform(*UNCOVER_MARGIN)
     yield from slide_door_to(
-        agent, float(np.clip(target, JOINT_END_MARGIN, agent.layout.slide_upper - JOINT_END_MARGIN))
+        agent, float(np.clip(target, JOINT_END_MARGIN, agent.geometry.upper[SLIDE_DOOR] - JOINT_END_MARGIN))
     )
 
 
@@ -185,10 +185,10 @@ def _place_in_drawer(agent: Hand) -> Iterator[np.ndarray]:
     if color is None:
         return
     drawer = agent.env.scene_state().drawer
-    x = agent.layout.drawer_x + agent.rng.uniform(-0.1, 0.1)
-    # The part of the drawer in front of the desk top: y in [-0.181 - drawer, -0.181].
-    y = -assets.DESK_HALF_Y - drawer * agent.rng.uniform(0.35, 0.6)
-    z = assets.DRAWER_FLOOR_TOP_Z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.01, 0.03)
+    x = agent.geometry.drawer_x + agent.rng.uniform(-0.1, 0.1)
+    # The part of the drawer in front of the desk top.
+    y = agent.geometry.desk_front_y - drawer * agent.rng.uniform(0.35, 0.6)
+    z = agent.geometry.drawer_floor_top_z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.01, 0.03)
     yield from agent.move(agent.cmd.pos + (0.0, 0.0, 0.04))
     yield from _release_at(agent, (x, y, z), color)
 
@@ -200,7 +200,7 @@ def _place_in_slider(agent: Hand) -> Iterator[np.ndarray]:
     lo, hi = agent.cabinet_opening()
     x = agent.cabinet_x(agent.rng.uniform(lo, hi), CABINET_PLACE_CLEARANCE)
     y = 0.09 + agent.rng.normal(0.0, 0.008)
-    z = assets.SHELF_TOP_Z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.008, 0.015)
+    z = agent.geometry.shelf_top_z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.008, 0.015)
     offset = agent.held_offset(color)
     tilt = agent.rng.uniform(*CABINET_PLACE_TILT)
     rotation = tool_rotation(tool_yaw(agent.cmd.rotation), tilt)
@@ -244,7 +244,7 @@ def unstack_block(agent: Hand) -> Iterator[np.ndarray]:
     yield from agent.move(agent.cmd.pos + (0.0, 0.0, agent.rng.uniform(0.06, 0.1)), drift=False)
     others = [b.pos for c, b in agent.env.scene_state().blocks.items() if c != color]
     spot = agent.free_table_spot(others)
-    z = assets.DESK_TOP_Z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.004, 0.01)
+    z = agent.geometry.desk_top_z + assets.BLOCK_HEIGHT / 2 + agent.rng.uniform(0.004, 0.01)
     yield from _release_at(agent, (*spot, z), color)
 
 
@@ -257,8 +257,8 @@ def push_into_drawer(agent: Hand) -> Iterator[np.ndarray]:
     block = agent.block(color)
     half = agent.half_extent(color, float(block.euler[2]))
     # First bring the block in front of the drawer if it lies beside it.
-    lo = agent.layout.drawer_x - assets.DRAWER_WIDTH / 2 + half[0] + 0.04
-    hi = agent.layout.drawer_x + assets.DRAWER_WIDTH / 2 - half[0] - 0.04
+    lo = agent.geometry.drawer_x - agent.geometry.drawer_width / 2 + half[0] + 0.04
+    hi = agent.geometry.drawer_x + agent.geometry.drawer_width / 2 - half[0] - 0.04
     if not lo <= block.pos[0] <= hi:
         goal = agent.rng.uniform(lo, hi)
         yield from _push_x(agent, color, goal - block.pos[0])
@@ -271,6 +271,6 @@ def push_into_drawer(agent: Hand) -> Iterator[np.ndarray]:
     rotation = tool_rotation(PREFERRED_YAW + agent.rng.normal(0.0, 0.2), agent.rng.uniform(*PUSH_IN_TILT))
     yield from agent.move(start + (0.0, 0.0, agent.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
     yield from agent.move(start, drift=False)
-    edge = -assets.DESK_HALF_Y - agent.rng.uniform(0.02, 0.04)
+    edge = agent.geometry.desk_front_y - agent.rng.uniform(0.02, 0.04)
     yield from agent.move((start[0], edge, z), drift=False, speed_range=CONTACT_SPEED_RANGE, settle=False)
     yield from agent.move(agent.cmd.pos + (0.0, 0.05, 0.1), settle=False)

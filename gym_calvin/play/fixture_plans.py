@@ -17,8 +17,7 @@ from gym_calvin.play.scene_queries import (
     forward_rotation,
     tool_rotation,
 )
-from gym_calvin.sim import assets
-from gym_calvin.sim.state import DRAWER, SLIDE_DOOR, SWITCH
+from gym_calvin.sim.state import BUTTON, DRAWER, SLIDE_DOOR, SWITCH
 
 # Our design unless marked otherwise: distances in metres, steps at CALVIN's 30 Hz.
 SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the door handle
@@ -34,7 +33,9 @@ SWITCH_TARGET_MOVE = (0.07, 0.085)
 def move_slider(agent: Hand, direction: str) -> Iterator[np.ndarray]:
     slider = agent.env.scene_state().slider
     if direction == "left":
-        target = min(agent.layout.slide_upper - JOINT_END_MARGIN, slider + agent.rng.uniform(*SLIDER_TARGET_MOVE))
+        target = min(
+            agent.geometry.upper[SLIDE_DOOR] - JOINT_END_MARGIN, slider + agent.rng.uniform(*SLIDER_TARGET_MOVE)
+        )
     else:
         target = max(JOINT_END_MARGIN, slider - agent.rng.uniform(*SLIDER_TARGET_MOVE))
     yield from slide_door_to(agent, target)
@@ -43,7 +44,7 @@ def move_slider(agent: Hand, direction: str) -> Iterator[np.ndarray]:
 def slide_door_to(agent: Hand, target: float) -> Iterator[np.ndarray]:
     """Push the door handle sideways with the closed fingers until the joint is at `target`,
     the tool leaning forward so that the hand stays clear of the door."""
-    handle, size = agent.part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
+    handle, size = agent.part_box(SLIDE_DOOR, agent.geometry.door_handle)
     slider = agent.env.scene_state().slider
     # The door moves toward -x as the joint grows (assets: axis (-1, 0, 0)).
     dx = slider - target
@@ -86,9 +87,9 @@ def move_drawer(agent: Hand, direction: str) -> Iterator[np.ndarray]:
 
 def _open_drawer(agent: Hand) -> Iterator[np.ndarray]:
     """Grasp the handle from the front, fingers closing vertically, and pull."""
-    handle, size = agent.part_box(DRAWER, pick=lambda box: box.center[1])
+    handle, size = agent.part_box(DRAWER, agent.geometry.drawer_handle)
     drawer = agent.env.scene_state().drawer
-    target = min(assets.DRAWER_UPPER - JOINT_END_MARGIN, drawer + agent.rng.uniform(*DRAWER_TARGET_MOVE))
+    target = min(agent.geometry.upper[DRAWER] - JOINT_END_MARGIN, drawer + agent.rng.uniform(*DRAWER_TARGET_MOVE))
     up = agent.rng.choice([-1.0, 1.0])
     rotation = forward_rotation((0.0, 0.0, up)) * Rotation.from_euler("z", agent.rng.normal(0.0, 0.05))
     front_y = handle[1] - size[1] / 2
@@ -105,7 +106,7 @@ def _open_drawer(agent: Hand) -> Iterator[np.ndarray]:
 
 def _close_drawer(agent: Hand) -> Iterator[np.ndarray]:
     """Push the drawer's front panel, above the handle, with the closed fingers."""
-    panel, size = agent.part_box(DRAWER, pick=lambda box: abs(box.center[1] + assets.DESK_HALF_Y + 0.01))
+    panel, size = agent.part_box(DRAWER, agent.geometry.drawer_panel)
     x = panel[0] + agent.rng.uniform(-0.1, 0.1)
     top = panel[2] + size[2] / 2
     z = top + FINGERTIP_BELOW_TCP - agent.rng.uniform(0.012, 0.02)
@@ -113,7 +114,7 @@ def _close_drawer(agent: Hand) -> Iterator[np.ndarray]:
     rotation = tool_rotation(PREFERRED_YAW + agent.rng.normal(0.0, 0.2))
     yield from agent.move((x, front - 0.02, z + agent.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
     yield from agent.move((x, front, z), drift=False)
-    closed_front = -assets.DESK_HALF_Y - size[1] - 0.008
+    closed_front = agent.geometry.desk_front_y - size[1] - 0.008
     yield from agent.move(
         (x, closed_front + agent.rng.uniform(0.0, 0.004), z), drift=False, speed_range=CONTACT_SPEED_RANGE
     )
@@ -127,12 +128,15 @@ def toggle_light(agent: Hand, light: str, on: bool) -> Iterator[np.ndarray]:
 
 
 def _press_button(agent: Hand) -> Iterator[np.ndarray]:
-    x, y = agent.layout.button_xy
-    point = np.array([x, y, assets.BUTTON_TOP_Z + FINGERTIP_BELOW_TCP]) + (*agent.rng.normal(0.0, 0.006, 2), 0.0)
+    x, y = agent.geometry.button_xy
+    point = np.array([x, y, agent.geometry.button_top_z + FINGERTIP_BELOW_TCP]) + (
+        *agent.rng.normal(0.0, 0.006, 2),
+        0.0,
+    )
     rotation = tool_rotation(PREFERRED_YAW + agent.rng.normal(0.0, 0.3))
     yield from agent.move(point + (0.0, 0.0, agent.rng.uniform(*APPROACH_HEIGHT)), rotation, CLOSE)
     yield from agent.move(point + (0.0, 0.0, 0.005), drift=False)
-    pressed = point - (0.0, 0.0, assets.BUTTON_UPPER * agent.rng.uniform(0.8, 1.0))
+    pressed = point - (0.0, 0.0, agent.geometry.upper[BUTTON] * agent.rng.uniform(0.8, 1.0))
     yield from agent.move(pressed, drift=False, speed_range=CONTACT_SPEED_RANGE)
     yield from agent.pause(2, 5)
     yield from agent.retreat_up()
@@ -140,12 +144,12 @@ def _press_button(agent: Hand) -> Iterator[np.ndarray]:
 
 def _switch(agent: Hand, on: bool) -> Iterator[np.ndarray]:
     """Grip the switch by its two ends, the tool pointing into the rail, and slide it."""
-    switch, _ = agent.part_box(SWITCH, pick=lambda box: 0.0)
+    switch = agent.part_point(SWITCH, agent.geometry.switch_center)
     q = agent.env.scene_state().switch
     move = agent.rng.uniform(*SWITCH_TARGET_MOVE)
-    target = min(assets.SWITCH_UPPER, q + move) if on else max(0.0, q - move)
+    target = min(agent.geometry.upper[SWITCH], q + move) if on else max(0.0, q - move)
     # The rail's normal, toward the rail: perpendicular to the switch axis (0, 0.5, 0.866).
-    _, ay, az = assets.SWITCH_AXIS
+    _, ay, az = agent.geometry.axes[SWITCH]
     tilt = float(np.arctan2(az, ay))  # tool z = (0, sin tilt, -cos tilt) = (0, az, -ay)
     rotation = agent.nearer_grip(
         tool_rotation(SWITCH_YAW + agent.rng.normal(0.0, 0.04), tilt + agent.rng.normal(0.0, 0.04))
@@ -158,7 +162,7 @@ def _switch(agent: Hand, on: bool) -> Iterator[np.ndarray]:
     yield from approach_front(agent, pregrasp, rotation, back=0.0, ahead=0.04)
     yield from agent.move(grasp, drift=False, speed_range=CONTACT_SPEED_RANGE)
     yield from agent.grip(CLOSE)
-    moved = grasp + (target - q) * np.asarray(assets.SWITCH_AXIS)
+    moved = grasp + (target - q) * agent.geometry.axes[SWITCH]
     yield from agent.move(moved, drift=False, speed_range=CONTACT_SPEED_RANGE)
     yield from agent.grip(OPEN)
     yield from agent.move(agent.cmd.pos - agent.rng.uniform(0.05, 0.08) * normal, settle=False)

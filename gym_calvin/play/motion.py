@@ -19,7 +19,6 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from gym_calvin.env import CalvinEnv
 from gym_calvin.play.scene_queries import SceneQueries, tool_yaw
-from gym_calvin.sim import assets
 from gym_calvin.sim.robot import REL_ORIENTATION_STEP, REL_POSITION_STEP, wrap_to_pi
 from gym_calvin.sim.state import SLIDE_DOOR
 
@@ -181,10 +180,10 @@ class Hand(SceneQueries):
     def front_rise(self, start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
         """The point above `start` at FRONT_RISE_CLEARANCE over the desk top if `start` is in front
         of the desk below that height and `end` is not, else None."""
-        height = assets.DESK_TOP_Z + FRONT_RISE_CLEARANCE
+        height = self.geometry.desk_top_z + FRONT_RISE_CLEARANCE
 
         def low_in_front(point: np.ndarray) -> bool:
-            return point[1] < -assets.DESK_HALF_Y and point[2] < height
+            return point[1] < self.geometry.desk_front_y and point[2] < height
 
         if not low_in_front(start) or low_in_front(end):
             return None
@@ -193,7 +192,7 @@ class Hand(SceneQueries):
     def handle_detour(self, start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
         """A point in front of the door handle if the line from `start` to `end` passes the
         handle's x closer to it than HANDLE_CLEARANCE (in front of it and above it), else None."""
-        handle, size = self.part_box(SLIDE_DOOR, pick=lambda box: box.center[1])
+        handle, size = self.part_box(SLIDE_DOOR, self.geometry.door_handle)
         if not min(start[0], end[0]) < handle[0] < max(start[0], end[0]):
             return None
         at = start + (handle[0] - start[0]) / (end[0] - start[0]) * (end - start)

@@ -1,9 +1,10 @@
 """What the scripted play agent reads off the env's true state, and the tool geometry it plans with.
 
-The agent reads block poses, joint values and the desk's geometry (`gym_calvin.sim.assets`) from the
-env; `SceneQueries` answers the questions its plans ask (where a block is and how big, how far it can
-be pushed, how far a joint can still move, which grasps are clear of other blocks), and the
-`can_*` functions say, per task family, whether the scene allows a task that the symbolic state does.
+The agent reads block poses, joint values and the desk's geometry (`gym_calvin.sim.desk_geometry`:
+the figures our desk is built from, or those measured on CALVIN's loaded table) from the env;
+`SceneQueries` answers the questions its plans ask (where a block is and how big, how far it can be
+pushed, how far a joint can still move, which grasps are clear of other blocks), and the `can_*`
+functions say, per task family, whether the scene allows a task that the symbolic state does.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from gym_calvin.env import CalvinEnv
 from gym_calvin.protocol import scene_states
 from gym_calvin.protocol.tasks import DRAWER_MIN_MOVE, SLIDER_MIN_MOVE
 from gym_calvin.sim import assets
+from gym_calvin.sim.desk_geometry import PartBox
 from gym_calvin.sim.robot import wrap_to_pi
 from gym_calvin.sim.state import BLOCK_COLORS, BLOCK_PARTS, DRAWER, SLIDE_DOOR, SWITCH
 
@@ -73,16 +75,16 @@ def nearest_yaw(candidates: np.ndarray, preferred: float) -> float:
 
 class SceneQueries:
     """What the play agent reads off the env's true state: blocks, desk parts, room to push, joint travel,
-    clear grasps. Holds the env, the random generator the agent draws from, and the scene's layout."""
+    clear grasps. Holds the env, the random generator the agent draws from, the scene's layout (block
+    sizes, sampling surfaces) and the desk's geometry."""
 
     def __init__(self, env: CalvinEnv, rng: np.random.Generator):
         self.env = env
         self.rng = rng
         self.layout = env.tabletop.layout
+        self.geometry = env.tabletop.geometry
         # Plans that need the hand at a waypoint wait for it there with a robot that lags a turning path.
         self.robot_lags = env.robot.lags_turning_paths
-        _, parts = assets.desk_parts(self.layout)
-        self.parts = {part.name: part for part in parts}
 
     def block(self, color: str):
         return self.env.scene_state().blocks[color]
@@ -100,14 +102,17 @@ class SceneQueries:
         c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
         return 0.5 * np.array([lx * c + ly * s, lx * s + ly * c])
 
-    def part_box(self, part: str, pick: Callable[[assets.Box], float]) -> tuple[np.ndarray, np.ndarray]:
-        """Centre and size of the box of a moving desk part that minimises `pick`, moved by the
-        part's current joint value."""
-        spec = self.parts[part]
-        box = min(spec.boxes, key=pick)
+    def part_box(self, part: str, box: PartBox) -> tuple[np.ndarray, np.ndarray]:
+        """Centre and size of a box of a moving desk part (`self.geometry`) at the part's joint value."""
+        return self.geometry.moved(part, box, self._joint_value(part))
+
+    def part_point(self, part: str, point: np.ndarray) -> np.ndarray:
+        """A point of a moving desk part at joint value 0, moved to the part's joint value."""
+        return point + self._joint_value(part) * self.geometry.axes[part]
+
+    def _joint_value(self, part: str) -> float:
         state = self.env.scene_state()
-        joint = {SLIDE_DOOR: state.slider, DRAWER: state.drawer, SWITCH: state.switch}[part]
-        return np.asarray(box.center) + joint * np.asarray(spec.axis), np.asarray(box.size)
+        return {SLIDE_DOOR: state.slider, DRAWER: state.drawer, SWITCH: state.switch}[part]
 
     def held_color(self) -> str | None:
         state = self.env.scene_state()
@@ -125,13 +130,13 @@ class SceneQueries:
         if block.pos[0] > REACH_X:
             return 0.0
         end = (
-            min(assets.DESK_HALF_X - DESK_MARGIN - half[0], REACH_X)
+            min(self.geometry.desk_half_x - DESK_MARGIN - half[0], REACH_X)
             if sign > 0
-            else (-assets.DESK_HALF_X + DESK_MARGIN + half[0])
+            else (-self.geometry.desk_half_x + DESK_MARGIN + half[0])
         )
         room = sign * (end - block.pos[0])
-        button = assets.BUTTON_FOOTPRINT / 2
-        obstacles = [(np.asarray(self.layout.button_xy), np.array([button, button]))]
+        button = self.geometry.button_footprint / 2
+        obstacles = [(np.asarray(self.geometry.button_xy), np.array([button, button]))]
         obstacles += [
             (other.pos[:2], self.half_extent(c, float(other.euler[2])))
             for c, other in state.blocks.items()
@@ -151,11 +156,11 @@ class SceneQueries:
         """How far the agent can move the drawer or the sliding door the way `task` asks."""
         state = self.env.scene_state()
         if task == "open_drawer":
-            return assets.DRAWER_UPPER - JOINT_END_MARGIN - state.drawer
+            return self.geometry.upper[DRAWER] - JOINT_END_MARGIN - state.drawer
         if task == "close_drawer":
             return state.drawer
         if task == "move_slider_left":
-            return self.layout.slide_upper - JOINT_END_MARGIN - state.slider
+            return self.geometry.upper[SLIDE_DOOR] - JOINT_END_MARGIN - state.slider
         return state.slider - JOINT_END_MARGIN
 
     def clear_grasp_yaws(self, color: str) -> np.ndarray:
@@ -186,8 +191,8 @@ class SceneQueries:
     def cabinet_opening(self, near: float | None = None) -> tuple[float, float]:
         """The x-span of the cabinet that the sliding door leaves open: on the side of the door
         that x `near` lies on, or the wider side."""
-        shelf_lo, shelf_hi = self.layout.shelf_x
-        door_lo, door_hi = np.asarray(self.layout.door_x) - self.env.scene_state().slider
+        shelf_lo, shelf_hi = self.geometry.shelf_x
+        door_lo, door_hi = np.asarray(self.geometry.door_x) - self.env.scene_state().slider
         if near is None:
             left = door_lo - shelf_lo > shelf_hi - door_hi
         else:
@@ -219,7 +224,7 @@ class SceneQueries:
                 scene_states.block_place(state, color, self.env.scene) == "stacked_top"
                 and block.contacts <= set(BLOCK_PARTS)
                 and block.pos[0] <= REACH_X
-                and block.pos[1] < assets.DOOR_Y[0] - STACK_CABINET_CLEARANCE
+                and block.pos[1] < self.geometry.door_front_y - STACK_CABINET_CLEARANCE
             ):
                 return color
         return None

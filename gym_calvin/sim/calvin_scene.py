@@ -17,9 +17,10 @@ import numpy as np
 import pybullet
 from gymnasium.utils import seeding
 
-from gym_calvin.sim.calvin_checkout import BlockConfig, CalvinCheckout, CheckoutError, RobotConfig
+from gym_calvin.sim import desk_geometry
+from gym_calvin.sim.calvin_checkout import BlockConfig, CalvinCheckout, CheckoutError, RobotConfig, TableConfig
 from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
-from gym_calvin.sim.scene import TabletopBodies, joints_by_name, links_by_name
+from gym_calvin.sim.scene import PhysicsClient, TabletopBodies, joints_by_name, links_by_name
 from gym_calvin.sim.state import BUTTON, DESK, DRAWER, SHELF, SLIDE_DOOR, SWITCH
 
 # calvin_env's table links and the contact parts they are (state.py names).
@@ -33,6 +34,7 @@ TABLE_LINK_PARTS = {
     "led_link": DESK,
     "light_link": DESK,
 }
+MEASURED_PARTS = (SLIDE_DOOR, DRAWER, BUTTON, SWITCH, SHELF)  # the links desk_geometry measures
 GRIPPER_CAMERA_LINK = "gripper_cam"
 # calvin_env robot.py: the fingers' gear constraint and speed limit, the null-space IK's bounds.
 FINGER_GEAR = {"gearRatio": -1, "erp": 0.1, "maxForce": 50}
@@ -156,6 +158,23 @@ def block_load_poses(
     return poses
 
 
+def measure_table(table: TableConfig) -> desk_geometry.DeskGeometry:
+    """The geometry the play agent plans with, measured on the table loaded alone into a client of
+    its own (`desk_geometry.measure` changes the client's collision filters)."""
+    client = PhysicsClient()
+    try:
+        orientation = client.getQuaternionFromEuler(table.orientation)
+        desk = load_urdf(client, table.urdf, table.position, orientation, globalScaling=table.scaling)
+        links = links_by_name(client, desk)
+        parts = {part: links[name] for name, part in TABLE_LINK_PARTS.items() if part in MEASURED_PARTS}
+        try:
+            return desk_geometry.measure(client, desk, parts)
+        except ValueError as error:
+            raise CheckoutError(f"{table.urdf}: {error}") from error
+    finally:
+        client.close()
+
+
 def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> TabletopBodies:
     """CALVIN's blocks, table and plane of `scene`, loaded from the checkout in calvin_env's order."""
     table = checkout.table(scene)
@@ -183,4 +202,5 @@ def load_calvin_tabletop(client, checkout: CalvinCheckout, scene: str) -> Tablet
         link_parts={(-1 if name == "base_link" else links[name]): part for name, part in TABLE_LINK_PARTS.items()},
         lights={light: links[link] for light, link in table.light_links.items()},
         light_on_rgba=table.light_colors,
+        geometry=measure_table(table),
     )

@@ -13,6 +13,7 @@ import numpy as np
 import pybullet
 
 from gym_calvin.sim import assets
+from gym_calvin.sim.desk_geometry import DeskGeometry
 from gym_calvin.sim.robot import ROBOT_BASE
 from gym_calvin.sim.scene_obs import BLOCK_DIM, BLOCKS_START, SCENE_OBS_DIM
 from gym_calvin.sim.state import (
@@ -96,6 +97,7 @@ class TabletopBodies:
     link_parts: dict[int, str]  # desk link (-1: its base) -> contact part
     lights: dict[str, int]  # "led" / "lightbulb" -> desk link
     light_on_rgba: dict[str, tuple[float, float, float, float]]
+    geometry: DeskGeometry  # what the play agent plans with
 
 
 def links_by_name(client, body: int) -> dict[str, int]:
@@ -130,6 +132,7 @@ def load_procedural_tabletop(client, scene: str) -> TabletopBodies:
         link_parts={-1: DESK, **{links[name]: part for name, part in _LINK_PARTS.items()}},
         lights={"led": links[assets.LED_LINK], "lightbulb": links[assets.BULB_LINK]},
         light_on_rgba=LIGHT_ON_RGBA,
+        geometry=DeskGeometry.from_layout(assets.get_layout(scene)),
     )
 
 
@@ -157,6 +160,7 @@ class TabletopScene:
         client.setPhysicsEngineParameter(deterministicOverlappingPairs=int(deterministic_pairs))
         bodies = load_procedural_tabletop(client, scene) if bodies is None else bodies
         self.bodies = bodies
+        self.geometry = bodies.geometry
         self.ground_uid = bodies.ground
         self.desk_uid = bodies.desk
         self.joint_indices = dict(zip(JOINT_PARTS, bodies.joints, strict=True))  # part -> desk joint index
