@@ -2,17 +2,19 @@
 or, with `calvin_env_path`, from CALVIN's own in a user's calvin_env checkout.
 
 Layers, each importing only the ones above it in this list:
-- `gym_calvin.sim`: the simulator (assets with every per-scene fact, robot, scene, the scene-state
-  snapshot the oracles read);
+- `gym_calvin.sim`: the simulator (assets with every per-scene fact, robot, scene, the desk's
+  geometry the play agent plans with, the scene-state snapshot the oracles read);
 - `gym_calvin.protocol`: CALVIN's benchmark protocol (task oracles, symbolic chains and start
   states, language, results tables), free of PyBullet;
 - `gym_calvin.episodes` and `gym_calvin.env`: the episode kinds (a chain, a task, free play) and
-  `CalvinEnv`, one task or CALVIN's 5-task chains with language goals
-  (`gym_calvin.env_benchmark`: its speed, part by part);
+  `CalvinEnv`, one task or CALVIN's 5-task chains with language goals;
 - `gym_calvin.play`: the scripted play agent; `gym_calvin.data`: play datasets (schema, writer,
   generation, conversion of the real CALVIN data, synthetic data for tests);
 - `gym_calvin.goal_images` and `gym_calvin.env_config`: goal images as a wrapper, and LeRobot's
   `calvin` env type.
+
+The harness that measures and runs jobs on it (benchmarks, the main job, evaluations) is not part of
+the package: it is `mdt_jobs`, in the repository's scripts/.
 
 Importing the package registers the gym ids `gym_calvin/long_horizon-v0` and `gym_calvin/<task>-v0`
 for each of CALVIN's 34 tasks (`gym.make(id, goal_type="image")` adds goal images; Gymnasium makes

@@ -6,7 +6,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_mdt import MDTConfig, MDTPolicy, make_mdt_pre_post_processors
-from lerobot_mdt.benchmark.policies import TINY_MDT
+from mdt_jobs.benchmark.policies import TINY_MDT
 
 STATIC = "observation.images.static"
 GRIPPER = "observation.images.gripper"

@@ -8,7 +8,7 @@ from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from policy_helpers import raw_batch, tiny_policy
 
-from lerobot_mdt.benchmark.measure import mdt_chunk_without_reuse
+from mdt_jobs.benchmark.measure import mdt_chunk_without_reuse
 
 
 @pytest.mark.parametrize("sampler", ["ddim", "heun"])

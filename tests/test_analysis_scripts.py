@@ -1,16 +1,17 @@
-"""gym_calvin.evaluation (checkpoint discovery, curve rows, table and plot) and
-scripts/language_separability.py (evaluation sentences against our paraphrases, offline MiniLM)."""
+"""The job package: mdt_jobs.evaluation (checkpoint discovery, curve rows, table and plot), the main
+job's and the ablations' settings and commands, and mdt_jobs.language_separability (evaluation
+sentences against our paraphrases, offline MiniLM)."""
 
 import json
 
 import draccus
 import pytest
-from script_loader import load_script
 
-from gym_calvin import evaluation
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from lerobot_mdt import MDTConfig
+from mdt_jobs import ablations, evaluation, language_separability
+from mdt_jobs import main_job as main
 
 
 def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
@@ -55,7 +56,7 @@ def test_checkpoints_of_an_empty_run_is_a_clear_error(tmp_path):
 
 
 def test_language_separability_compares_each_evaluation_sentence_with_the_paraphrases():
-    rows = load_script("language_separability").separability()
+    rows = language_separability.separability()
     assert [row["task"] for row in rows] == list(TRAIN_SENTENCES)
     assert set(TRAIN_SENTENCES) == set(EVAL_SENTENCES)
     for row in rows:
@@ -68,7 +69,6 @@ def test_language_separability_compares_each_evaluation_sentence_with_the_paraph
 
 
 def test_main_job_timings_survive_a_resumed_run(tmp_path):
-    main = load_script("main")
     timings = {"play data": 250.0}
     with main.stage(timings, tmp_path / "timings.json", "play data"):  # output found: returns at once
         pass
@@ -109,7 +109,6 @@ def test_a_checkpoint_is_evaluated_in_the_env_settings_it_was_trained_with(tmp_p
 
 def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
     """Every --policy.* flag of the main job's training command parses into MDTConfig, with the job's goals."""
-    main = load_script("main")
     for argv, goals in (([], "language_only"), (["--goal-modalities", "both"], "both")):
         args = main.parse_args(argv)
         command, _ = main.train_command(args, tmp_path / "data", tmp_path / "train", save_freq=100)
@@ -129,24 +128,25 @@ def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
 
 
 def test_ablation_step_costs_are_passed_in(tmp_path, dataset_stub):
-    ablations, main = load_script("ablations"), load_script("main")
     argv = ["--output-dir", str(tmp_path / "out"), "--steps", "6000"]
     args = ablations.parse_args([*argv, "--both-passes-step-cost", "3", "--peer-step-cost", "2.5"])
-    assert main.parse_args(ablations.row_argv(args, "both", dataset_stub)).steps == 2000
-    assert main.parse_args(ablations.row_argv(args, "language_only", dataset_stub)).steps == 6000
+    assert ablations.row_job(args, "both", dataset_stub).steps == 2000
+    assert ablations.row_job(args, "language_only", dataset_stub).steps == 6000
     assert ablations.peer_job(args, dataset_stub).steps == 2400
     with pytest.raises(SystemExit):
         ablations.parse_args([*argv, "--peer-step-cost", "0"])
 
 
 def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path, dataset_stub):
-    ablations = load_script("ablations")
-    main = load_script("main")
     dataset = dataset_stub
     args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
-    for row, (goals, fields, seed) in ablations.ROWS.items():
-        job = main.parse_args(ablations.row_argv(args, row, dataset))
+    for row, overrides in ablations.ROWS.items():
+        goals, fields, seed = (
+            overrides.get(k, d) for k, d in (("goal_modalities", "language_only"), ("policy_arg", ()), ("seed", 0))
+        )
+        job = ablations.row_job(args, row, dataset)
         assert (job.dataset, job.goal_modalities, job.seed, job.curve_checkpoints) == (dataset, goals, seed, 0)
+        assert job.output_dir == tmp_path / "out" / row and job.policy_arg == fields
         assert job.steps == (6000 if goals == "language_only" else 3000)
         command, _ = main.train_command(job, dataset, tmp_path / "train", save_freq=job.steps)
         flags = [a.removeprefix("--policy.") for a in command if a.startswith("--policy.") and a != "--policy.type=mdt"]
@@ -160,10 +160,9 @@ def test_ablation_rows_train_for_the_same_time_on_one_dataset(tmp_path, dataset_
 
 
 def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
-    ablations, main = load_script("ablations"), load_script("main")
     dataset = dataset_stub
     args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
-    jobs = {row: main.parse_args(ablations.row_argv(args, row, dataset)) for row in ("both", "language_only")}
+    jobs = {row: ablations.row_job(args, row, dataset) for row in ("both", "language_only")}
     for row, (completed, task_successes) in {"both": (1.0, 1), "language_only": (3.0, 2)}.items():
         paths = main.JobPaths.of(jobs[row])
         for path, info in (
@@ -181,7 +180,7 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
     ):
         path.mkdir(parents=True)
         (path / "eval_info.json").write_text(json.dumps(info))
-    assert ablations.row_result(main.parse_args(ablations.row_argv(args, "both_uniform_goals", dataset))) is None
+    assert ablations.row_result(ablations.row_job(args, "both_uniform_goals", dataset)) is None
     results = {row: ablations.row_result(job) for row, job in jobs.items()}
     assert results["language_only"]["avg_len"] == 1.5 and results["both"]["avg_len"] == 0.5
     assert results["language_only"]["task_success"] == 1.0 and results["both"]["task_success"] == 0.5
@@ -195,7 +194,6 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
 
 def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
     """The training and evaluation directories carry every setting that changes what they hold."""
-    main = load_script("main")
     base = ["--output-dir", str(tmp_path)]
     paths = {
         main.JobPaths.of(main.parse_args(base + extra))
@@ -219,7 +217,6 @@ def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
 
 
 def test_the_ablations_play_data_is_the_main_jobs_state_only_data(tmp_path, monkeypatch):
-    main = load_script("main")
     calls = []
     monkeypatch.setattr(main, "generate", lambda root, repo_id, **kwargs: calls.append((root, repo_id, kwargs)))
     main.generate_play_data(main.parse_args(["--frames=1000", "--action-mode=absolute_rotvec", "--seed=0"]), tmp_path)

@@ -1,23 +1,24 @@
-"""Smoke test of scripts/benchmark.py at tiny sizes: output structure and in-run ratios (no timing assertions)."""
+"""Smoke test of the benchmark (mdt_jobs.benchmark.suite) at tiny sizes: output structure and in-run
+ratios (no timing assertions)."""
 
 import json
 
 import pytest
 import torch
-from script_loader import load_script
 
-from gym_calvin.env_benchmark import measure_env, measure_goal_resets
-from lerobot_mdt.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
-from lerobot_mdt.benchmark.policies import QUICK
-from lerobot_mdt.benchmark.registry import POLICIES
-from lerobot_mdt.benchmark.report import compute_ratios, markdown, targets
+from mdt_jobs.benchmark import gpu_check, suite
+from mdt_jobs.benchmark.env import measure_env, measure_goal_resets
+from mdt_jobs.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
+from mdt_jobs.benchmark.policies import QUICK
+from mdt_jobs.benchmark.registry import POLICIES
+from mdt_jobs.benchmark.report import compute_ratios, markdown, targets
 
 
 @pytest.fixture(scope="module")
 def bench():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny models: threads only contend on a shared machine
-    yield load_script("benchmark")
+    yield suite
     torch.set_num_threads(threads)
 
 
@@ -151,7 +152,6 @@ def test_goal_resets_time_the_first_goal_and_all_five():
 def test_gpu_check_runs_at_tiny_sizes_and_writes_a_loadable_checkpoint(tmp_path):
     from lerobot_mdt import MDTPolicy
 
-    gpu_check = load_script("gpu_check")
     output = tmp_path / "gpu_check.json"
     argv = ["--device", "cpu", "--quick", "--train-batch", "2", "--chunk-batch", "2", "--repeats", "1"]
     gpu_check.main([*argv, "--output", str(output), "--save-checkpoint", str(tmp_path / "ckpt")])

@@ -1,5 +1,5 @@
 """The ablations' LeRobot peer: multi_task_dit on the labelled frames with a stand-in CLIP text tower
-(scripts/ablations.py), offline, trained and evaluated through the unchanged LeRobot commands."""
+(mdt_jobs.ablations), offline, trained and evaluated through the unchanged LeRobot commands."""
 
 from __future__ import annotations
 
@@ -11,16 +11,15 @@ import draccus
 import pytest
 import torch
 from lerobot.policies.multi_task_dit.configuration_multi_task_dit import MultiTaskDiTConfig
-from script_loader import load_script
 from transformers import AutoTokenizer, CLIPTextModel
 
-from gym_calvin import evaluation
 from gym_calvin.data.labelled import export_labelled
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
+from mdt_jobs import ablations, evaluation
+from mdt_jobs import main_job as main
 
 
 def test_the_stand_in_text_tower_is_a_clip_model_pooling_at_the_end_of_the_instruction(tmp_path):
-    ablations = load_script("ablations")
     with pytest.raises(ValueError, match="must contain 'clip'"):
         ablations.random_clip_text_tower(tmp_path / "text_tower")
     path = tmp_path / "random_clip_text"
@@ -42,7 +41,6 @@ def test_the_stand_in_text_tower_is_a_clip_model_pooling_at_the_end_of_the_instr
 
 
 def test_the_peer_rows_settings_parse_into_multi_task_dit_and_name_its_own_directory(tmp_path, dataset_stub):
-    ablations, main = load_script("ablations"), load_script("main")
     labelled = dataset_stub
     args = ablations.parse_args(["--output-dir", str(tmp_path / "out"), "--steps", "6000"])
     job = ablations.peer_job(args, labelled)
@@ -62,7 +60,6 @@ def test_the_peer_rows_settings_parse_into_multi_task_dit_and_name_its_own_direc
 
 @pytest.mark.slow
 def test_multi_task_dit_trains_on_labelled_frames_and_is_evaluated_with_the_scene_in_its_state(tmp_path):
-    ablations = load_script("ablations")
     play = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=20, cameras=False)
     labelled = tmp_path / "labelled"
     export_labelled(play, labelled, "local/labelled", joined_state=True)

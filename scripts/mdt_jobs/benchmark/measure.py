@@ -10,8 +10,8 @@ from functools import partial
 import torch
 from torch import Tensor
 
-from lerobot_mdt.benchmark.policies import ACTION_DIM, Bench
-from lerobot_mdt.benchmark.timing import Timer, count_flops
+from mdt_jobs.benchmark.policies import ACTION_DIM, Bench
+from mdt_jobs.benchmark.timing import Timer, count_flops
 
 
 def measure_inference(bench: Bench, timer: Timer, repeats: int, peak_flops: float) -> dict:

@@ -17,7 +17,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import OBS_IMAGES
 
-from lerobot_mdt.benchmark.policies import (
+from mdt_jobs.benchmark.policies import (
     ACTION_DIM,
     GRIPPER,
     STATE,

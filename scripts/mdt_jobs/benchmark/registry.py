@@ -7,8 +7,8 @@ from functools import partial
 
 import torch
 
-from lerobot_mdt.benchmark.peers import diffusion_bench, multi_task_dit_bench
-from lerobot_mdt.benchmark.policies import Bench, Sizes, mdt_bench
+from mdt_jobs.benchmark.peers import diffusion_bench, multi_task_dit_bench
+from mdt_jobs.benchmark.policies import Bench, Sizes, mdt_bench
 
 POLICIES: dict[str, Callable[[Sizes, torch.device], Bench]] = {
     "mdt_paper_d": partial(mdt_bench, "paper_d"),

@@ -1,0 +1,9 @@
+"""The jobs that run on lerobot_mdt and gym_calvin, and the harness that measures them.
+
+`main_job` (play data, MDT training, CALVIN's evaluation and table), `ablations` (rows of the main job
+on one dataset, and LeRobot's multi_task_dit as a peer), `evaluation` (lerobot-eval runs, learning
+curves), `eval_checkpoints`, `language_separability`, `calvin_parity` (against calvin_env itself) and
+`benchmark` (speed: the policies side by side, the env, data loading, a training step, a GPU check).
+Each job is a frozen settings dataclass filled by its command line (`mdt_jobs.cli`) and a `main`;
+the files in scripts/ are those command lines. The runtime packages never import this one.
+"""
