@@ -24,6 +24,9 @@ SLIDER_PUSH_TILT = (0.4, 0.6)  # rad the tool leans forward while pushing the do
 DRAWER_GRASP_SHORT = (0.0, 0.006)  # the tool-centre point closes this far short of the handle's front face
 SWITCH_YAW = 0.0  # fingers close along the switch's axis (or at SWITCH_YAW + pi: the hand is symmetric)
 SWITCH_GRIP_DEPTH = (0.0, 0.006)  # fingertips this far past the switch's centre plane, short of the rail
+# calvin_env's robot (IK clipped to its soft limits) cannot reach the grip pointing along the rail's
+# normal at the desk's left end (the switch of scenes B and C): its tool leans this share of that.
+SWITCH_TILT_SHARE_LAGGING = 0.8
 # CALVIN task thresholds the plans aim past (tasks.py).
 SLIDER_TARGET_MOVE = (0.19, 0.26)
 DRAWER_TARGET_MOVE = (0.15, 0.2)
@@ -151,8 +154,9 @@ def _switch(agent: Hand, on: bool) -> Iterator[np.ndarray]:
     # The rail's normal, toward the rail: perpendicular to the switch axis (0, 0.5, 0.866).
     _, ay, az = agent.geometry.axes[SWITCH]
     tilt = float(np.arctan2(az, ay))  # tool z = (0, sin tilt, -cos tilt) = (0, az, -ay)
+    tilt_share = SWITCH_TILT_SHARE_LAGGING if agent.robot_lags else 1.0
     rotation = agent.nearer_grip(
-        tool_rotation(SWITCH_YAW + agent.rng.normal(0.0, 0.04), tilt + agent.rng.normal(0.0, 0.04))
+        tool_rotation(SWITCH_YAW + agent.rng.normal(0.0, 0.04), tilt * tilt_share + agent.rng.normal(0.0, 0.04))
     )
     normal = np.array([0.0, az, -ay])
     depth = agent.rng.uniform(*SWITCH_GRIP_DEPTH)

@@ -42,6 +42,8 @@ HANDLE_CLEARANCE = 0.06
 FRONT_RISE_CLEARANCE = 0.05
 SETTLE_TOLERANCE = 0.006  # a waypoint counts as reached within this distance
 SETTLE_MAX_STEPS = 15
+# calvin_env's robot reaches far-off waypoints slowly (its IK's null-space pull): it gets this long.
+LAGGING_SETTLE_MAX_STEPS = 45
 # The tool yaw with the wrist joint (panda_joint7, +-2.9 rad) mid-range: the neutral arm has yaw 1.5
 # at joint 0.553 (robot.py). Turns keep the yaw within pi of this instead of taking the short
 # way round, which can run the wrist into its limit (the arm then gives up position to turn).
@@ -172,7 +174,7 @@ class Hand(SceneQueries):
         for s in speed_profile(steps, ramp):
             yield self.action(Waypoint(start.pos + s * (pos - start.pos), slerp(s), gripper), drift)
         if settle:
-            for _ in range(SETTLE_MAX_STEPS):
+            for _ in range(LAGGING_SETTLE_MAX_STEPS if self.robot_lags else SETTLE_MAX_STEPS):
                 if np.linalg.norm(self.env.robot_obs()[:3] - (pos + self.drift)) < SETTLE_TOLERANCE:
                     break
                 yield self.action(self.cmd, drift=False)
