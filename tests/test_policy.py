@@ -343,7 +343,7 @@ def test_image_goal_fraction_keeps_the_passes_weights_and_the_per_sample_losses(
     def fixed_losses(goal_token, obs_tokens, actions, sigma, valid, rows=None):
         return torch.full((actions.shape[0] if rows is None else len(rows),), next(calls)), None
 
-    policy._score_matching = fixed_losses
+    policy.objective._score_matching = fixed_losses
     per_sample, _ = policy.forward(batch, reduction="none")
     assert per_sample.shape == (8,) and per_sample.mean().item() == pytest.approx((2.0 + 5.0) / 2)
     assert (per_sample > 0).sum() in (4, 5)  # the denoised rows, and the labelled one if not among them
@@ -364,7 +364,7 @@ def test_image_and_language_passes_are_averaged_like_the_code_sub_batches(weight
     def fixed_losses(goal_token, obs_tokens, actions, sigma, valid, rows=None):
         return torch.full((actions.shape[0] if rows is None else len(rows),), next(calls)), None
 
-    policy._score_matching = fixed_losses
+    policy.objective._score_matching = fixed_losses
     loss, info = policy.forward(batch)
     assert loss.item() == pytest.approx((2.0 + weight * 5.0) / (1.0 + weight))
     assert info["language_fraction"] == pytest.approx(1 / 8)
