@@ -28,7 +28,7 @@ from gymnasium import spaces
 
 from gym_calvin.episodes import make_episode
 from gym_calvin.protocol import chains, scene_states
-from gym_calvin.protocol.chains import LONG_HORIZON
+from gym_calvin.protocol.chains import LONG_HORIZON, SymbolicState
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.sim.action_modes import ACTION_DIM, get_action_mode
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
@@ -346,7 +346,7 @@ class CalvinEnv(gym.Env):
         self._static_camera.fix_links(self._scene.fixed_links())
         self._world_used = False
 
-    def _reset_robot(self, robot_obs, symbolic: dict | None):
+    def _reset_robot(self, robot_obs, symbolic: SymbolicState | None):
         if robot_obs is not None:
             robot_obs = np.asarray(robot_obs, dtype=np.float64)
             if robot_obs.shape != (ROBOT_OBS_DIM,) or not np.all(np.isfinite(robot_obs)):

@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from gym_calvin.protocol import chains
-from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, chain_index
+from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, SymbolicState, chain_index
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.state import SceneState
@@ -39,7 +39,7 @@ class Episode:
         self.subtask_steps = 0
         self.subtask_start: SceneState | None = None
 
-    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> dict | None:
+    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> SymbolicState | None:
         """The symbolic start state of a new episode (None: the caller's "scene_obs" sets the scene)."""
         raise NotImplementedError
 
@@ -76,7 +76,7 @@ class ChainEpisode(Episode):
 
     calvin_start = True
 
-    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> dict | None:
+    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> SymbolicState | None:
         sequences = chains.get_sequences()
         index = options.get("chain_index")
         if index is None:
@@ -95,14 +95,14 @@ class TaskEpisode(Episode):
         super().__init__()
         self.subtasks = (task,)
 
-    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> dict | None:
+    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> SymbolicState | None:
         return None if "scene_obs" in options else chains.sample_task_initial_state(self.subtasks[0], rng)
 
 
 class FreePlay(Episode):
     """No task and no end: from one of CALVIN's start states, or from the caller's "scene_obs"."""
 
-    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> dict | None:
+    def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> SymbolicState | None:
         if "scene_obs" in options:
             return None
         starts = chains.initial_states()

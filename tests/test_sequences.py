@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import typing
 from dataclasses import replace
 
 import numpy as np
@@ -12,7 +13,9 @@ import pytest
 from gym_calvin.protocol.chains import (
     CHAINS_FILE,
     NUM_EVAL_CHAINS,
+    STATE_VALUES,
     TASK_CATEGORIES,
+    SymbolicState,
     chains_json,
     draw_sequences,
     get_sequences,
@@ -280,3 +283,11 @@ def test_symbolic_state_reads_grasp_and_stack_from_contacts():
     held = BlockState(pos=red.pos + (0, 0, 0.1), euler=red.euler, contacts=frozenset({ROBOT}))
     lifted = symbolic_state(replace(physical, blocks={**physical.blocks, "red": held}))
     assert (lifted["red_block"], lifted["grasped"]) == ("grasped", 1)
+
+
+def test_the_typed_symbolic_state_names_every_key_and_value_of_the_task_model():
+    hints = typing.get_type_hints(SymbolicState)
+    assert list(hints) == list(STATE_VALUES)
+    for key, allowed in STATE_VALUES.items():
+        assert set(typing.get_args(hints[key])) == set(allowed), key
+    assert all(set(state) == set(hints) for state, _ in get_sequences(20))

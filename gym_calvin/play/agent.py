@@ -39,7 +39,7 @@ from gym_calvin.episodes import FREE_PLAY
 from gym_calvin.play.motion import Hand, bounded_step, rel_action
 from gym_calvin.play.plans import FAMILY_PLANS
 from gym_calvin.play.scene_queries import FAMILY_FEASIBILITY
-from gym_calvin.protocol.chains import STATE_VALUES, initial_states, next_state
+from gym_calvin.protocol.chains import STATE_VALUES, SymbolicState, initial_states, next_state
 from gym_calvin.protocol.language import TRAIN_SENTENCES
 from gym_calvin.protocol.scene_states import initial_scene_obs, symbolic_state
 from gym_calvin.protocol.task_specs import TASK_NAMES, task_spec
@@ -180,21 +180,21 @@ class PlayEpisode:
         return len(self.frames[ACTION])
 
 
-def applicable_tasks(symbolic: dict) -> list[str]:
+def applicable_tasks(symbolic: SymbolicState) -> list[str]:
     """Tasks CALVIN's state machine allows in `symbolic` (none where a block is off the map)."""
     if any(symbolic[key] not in allowed for key, allowed in STATE_VALUES.items()):
         return []
     return [task for task in TASK_NAMES if next_state(symbolic, task) is not None]
 
 
-def play_tasks(symbolic: dict) -> list[str]:
+def play_tasks(symbolic: SymbolicState) -> list[str]:
     """The applicable tasks the play loop chooses from: all but those after which no task would be
     left (lifting the last free block while the drawer is closed and the open cabinet side is
     taken, for instance: CALVIN has no task that puts a held block back on the table)."""
     return [task for task in _open_tasks(symbolic) if _open_tasks(next_state(symbolic, task))]
 
 
-def _open_tasks(symbolic: dict) -> list[str]:
+def _open_tasks(symbolic: SymbolicState) -> list[str]:
     """The applicable tasks but placing a block in the cabinet's open side when a block already
     sits there (CALVIN's initial states never have two blocks on one side, and the hand cannot
     fit between two of them to lift either one again)."""

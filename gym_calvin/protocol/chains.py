@@ -3,11 +3,13 @@
 Their physical counterparts (CALVIN's start scene of a symbolic state, the symbols of a scene) are
 `protocol.scene_states`.
 
-A symbolic state is a dict with CALVIN's keys: `led`, `lightbulb` (0/1), `slider` ("left"/"right"),
-`drawer` ("open"/"closed"), `red_block`, `blue_block`, `pink_block` (where the block is, one of
-`BLOCK_PLACES`) and `grasped` (0/1). Each task has one or more variants (a precondition and an
-effect); a task applies in a state when exactly one variant's precondition holds, as in CALVIN's
-generator (calvin_models/calvin_agent/evaluation/multistep_sequences.py).
+A symbolic state (`SymbolicState`) is a dict with CALVIN's keys: `led`, `lightbulb` (0/1), `slider`
+("left"/"right"), `drawer` ("open"/"closed"), `red_block`, `blue_block`, `pink_block` (where the
+block is, one of `BLOCK_PLACES`) and `grasped` (0/1). It stays CALVIN's plain dict, typed: the chain
+file stores it as JSON, and CALVIN's start-state rule seeds its generator from the dict's items.
+Each task has one or more variants (a precondition and an effect); a task applies in a state when
+exactly one variant's precondition holds, as in CALVIN's generator
+(calvin_models/calvin_agent/evaluation/multistep_sequences.py).
 
 `get_sequences` reproduces CALVIN's 1000 chains exactly. CALVIN draws them with numpy's legacy
 RNG: for the i-th initial state it seeds with i and draws 5 distinct task indices (legacy
@@ -29,6 +31,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, TypedDict
 
 import numpy as np
 
@@ -64,6 +67,23 @@ STATE_VALUES: dict[str, tuple] = {
     "grasped": (0, 1),
 }
 
+BlockPlace = Literal["table", "slider_right", "slider_left", "drawer", "grasped", "stacked_top", "stacked_bottom"]
+
+
+class SymbolicState(TypedDict):
+    """CALVIN's symbolic state: the lights, the door and drawer, where each block is, and whether the
+    robot holds a block (the keys and values of CALVIN's task model)."""
+
+    led: Literal[0, 1]
+    lightbulb: Literal[0, 1]
+    slider: Literal["left", "right"]
+    drawer: Literal["open", "closed"]
+    red_block: BlockPlace
+    blue_block: BlockPlace
+    pink_block: BlockPlace
+    grasped: Literal[0, 1]
+
+
 TASK_CATEGORIES: dict[str, int] = {name: spec.category for name, spec in TASK_SPECS.items()}
 
 
@@ -74,7 +94,7 @@ class Variant:
     condition: dict[str, tuple]
     effect: dict[str, object]
 
-    def holds(self, state: dict) -> bool:
+    def holds(self, state: SymbolicState) -> bool:
         return all(state[key] in allowed for key, allowed in self.condition.items())
 
 
@@ -181,14 +201,14 @@ TASK_VARIANTS: dict[str, tuple[Variant, ...]] = {
 }
 
 
-def _apply(state: dict, task: str) -> dict | None:
+def _apply(state: SymbolicState, task: str) -> SymbolicState | None:
     matching = [variant for variant in TASK_VARIANTS[task] if variant.holds(state)]
     if len(matching) != 1:
         return None
     return {**state, **matching[0].effect}
 
 
-def _is_valid(state: dict, chain: tuple[str, ...]) -> bool:
+def _is_valid(state: SymbolicState, chain: tuple[str, ...]) -> bool:
     if len({TASK_CATEGORIES[task] for task in chain}) != len(chain):
         return False
     for task in chain:
@@ -198,7 +218,7 @@ def _is_valid(state: dict, chain: tuple[str, ...]) -> bool:
     return True
 
 
-def next_state(state: dict, task: str) -> dict | None:
+def next_state(state: SymbolicState, task: str) -> SymbolicState | None:
     """The symbolic state after `task`, or None where it does not apply (no variant, or more than
     one, holds)."""
     check_task_name(task)
@@ -206,7 +226,7 @@ def next_state(state: dict, task: str) -> dict | None:
     return _apply(state, task)
 
 
-def is_valid_chain(state: dict, chain: tuple[str, ...]) -> bool:
+def is_valid_chain(state: SymbolicState, chain: tuple[str, ...]) -> bool:
     """Every task applies in turn and no two tasks share a category."""
     for task in chain:
         check_task_name(task)
@@ -225,7 +245,7 @@ def initial_states() -> list[dict]:
     return states
 
 
-def _valid_openings(state: dict) -> np.ndarray:
+def _valid_openings(state: SymbolicState) -> np.ndarray:
     """(34, 34) bool: whether a chain may start with task a then task b."""
     n = len(TASK_NAMES)
     valid = np.zeros((n, n), dtype=bool)
@@ -238,7 +258,7 @@ def _valid_openings(state: dict) -> np.ndarray:
     return valid
 
 
-def _chains_for_state(state: dict, count: int, seed: int) -> list[tuple[str, ...]]:
+def _chains_for_state(state: SymbolicState, count: int, seed: int) -> list[tuple[str, ...]]:
     """CALVIN's draws for one initial state: a legacy-seeded stream of permutations of the task
     indices; the first 5 of each is a candidate chain, kept if valid, until `count` are kept."""
     rng = np.random.RandomState(seed)
@@ -295,7 +315,7 @@ def _stored_sequences() -> Chains:
     return tuple((tuple(row["initial_state"].items()), tuple(row["tasks"])) for row in rows)
 
 
-def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[dict, tuple[str, ...]]]:
+def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[SymbolicState, tuple[str, ...]]]:
     """CALVIN's evaluation chains, (symbolic initial state, 5 task names), exactly CALVIN's list."""
     if not isinstance(num_sequences, int) or num_sequences < 1:
         raise ValueError(f"num_sequences must be a positive int, got {num_sequences!r}")
@@ -306,7 +326,7 @@ def get_sequences(num_sequences: int = NUM_EVAL_CHAINS) -> list[tuple[dict, tupl
 # ---- single-task start states ----
 
 
-def fits_slots(state: dict) -> bool:
+def fits_slots(state: SymbolicState) -> bool:
     """At most two blocks on the table slots, one per cabinet side and one in the drawer."""
     places = [state[block] for block in BLOCK_KEYS]
     on_table = places.count("table") + places.count("stacked_bottom")
@@ -335,7 +355,7 @@ def _task_start_states(task: str) -> tuple[dict, ...]:
     return tuple(s for s in _reachable_states(max_tasks=2) if fits_slots(s) and _apply(s, task) is not None)
 
 
-def sample_task_initial_state(task: str, rng: np.random.Generator) -> dict:
+def sample_task_initial_state(task: str, rng: np.random.Generator) -> SymbolicState:
     """A random symbolic state in which `task` applies, for single-task evaluation.
 
     Drawn uniformly from the states reachable from CALVIN's 192 initial states by at most two tasks
@@ -362,13 +382,13 @@ def max_episode_steps(task: str) -> int:
     return CHAIN_LENGTH * SUBTASK_MAX_STEPS if task == LONG_HORIZON else SUBTASK_MAX_STEPS
 
 
-def grasped_block(state: dict) -> str | None:
+def grasped_block(state: SymbolicState) -> str | None:
     """The colour of the block the symbolic state has in the gripper, if any."""
     held = [block.removesuffix("_block") for block in BLOCK_KEYS if state[block] == "grasped"]
     return held[0] if held else None
 
 
-def check_symbolic_values(state: dict) -> None:
+def check_symbolic_values(state: SymbolicState) -> None:
     for key, allowed in STATE_VALUES.items():
         if key not in state:
             raise ValueError(f"symbolic state lacks {key!r}; it needs the keys {list(STATE_VALUES)}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gym_calvin.protocol.chains import BLOCK_KEYS, check_symbolic_values, fits_slots
+from gym_calvin.protocol.chains import BLOCK_KEYS, SymbolicState, check_symbolic_values, fits_slots
 from gym_calvin.sim.assets import (
     BLOCK_HEIGHT,
     DRAWER_CENTER_Y,
@@ -53,14 +53,14 @@ def fnv1_32(data: bytes) -> int:
     return value
 
 
-def calvin_state_seed(initial_state: dict) -> int:
+def calvin_state_seed(initial_state: SymbolicState) -> int:
     """The seed CALVIN's evaluation gives a symbolic start state (docs/calvin.md): pyhash's fnv1_32 of
     `str(initial_state.values())` in CALVIN's key order, the str hashed as UTF-16-LE."""
     values = [int(initial_state[k]) if k in _INT_KEYS else str(initial_state[k]) for k in CALVIN_STATE_KEYS]
     return fnv1_32(f"dict_values({values!r})".encode("utf-16-le"))
 
 
-def calvin_state_rng(initial_state: dict) -> np.random.RandomState:
+def calvin_state_rng(initial_state: SymbolicState) -> np.random.RandomState:
     """The random stream CALVIN draws a start state's table-slot order and block yaws from."""
     return np.random.RandomState(calvin_state_seed(initial_state))
 
@@ -84,7 +84,7 @@ def block_slots(scene: str) -> dict[str, np.ndarray]:
     }
 
 
-def _check_placeable(state: dict) -> None:
+def _check_placeable(state: SymbolicState) -> None:
     check_symbolic_values(state)
     places = [state[block] for block in BLOCK_KEYS]
     if not fits_slots(state):
@@ -103,7 +103,7 @@ def _check_placeable(state: dict) -> None:
 TABLE_PLACES = ("table", "stacked_bottom")  # the places that take a table slot
 
 
-def table_slot_index(initial_state: dict, color: str) -> int:
+def table_slot_index(initial_state: SymbolicState, color: str) -> int:
     """Which of the two shuffled table slots a block on the table takes, by CALVIN's rule: red the
     first; blue the second if red is on the table too, else the first; pink always the second."""
     if color == "red":
@@ -113,7 +113,9 @@ def table_slot_index(initial_state: dict, color: str) -> int:
     return 1
 
 
-def initial_scene_obs(initial_state: dict, scene: str, rng: np.random.Generator | np.random.RandomState) -> np.ndarray:
+def initial_scene_obs(
+    initial_state: SymbolicState, scene: str, rng: np.random.Generator | np.random.RandomState
+) -> np.ndarray:
     """CALVIN's physical start state (24,) for a symbolic state, blocks in `block_order(scene)`.
 
     Joints and lights as in CALVIN's evaluation; the two table slots are shuffled, then a table
@@ -202,7 +204,7 @@ def block_place(state: SceneState, color: str, scene: str = "D") -> str:
     return "unknown"
 
 
-def symbolic_state(state: SceneState, scene: str = "D") -> dict:
+def symbolic_state(state: SceneState, scene: str = "D") -> SymbolicState:
     """The symbolic state (CALVIN's keys) of a physical scene; `scene` tells the cabinet sides apart."""
     get_layout(scene)
     places = {f"{color}_block": block_place(state, color, scene) for color in BLOCK_COLORS}
