@@ -230,7 +230,7 @@ def test_train_sentences_are_many_distinct_and_never_an_eval_sentence():
     all_train = [s for sentences in TRAIN_SENTENCES.values() for s in sentences]
     assert len(all_train) == len(set(all_train))
     for task, sentences in TRAIN_SENTENCES.items():
-        assert len(sentences) >= 7
+        assert len(sentences) >= 16
         assert not {s.lower() for s in sentences} & eval_lower
         for color in BLOCK_COLORS:
             mentions = [color in s for s in sentences]
