@@ -21,6 +21,7 @@ import numpy as np
 from gym_calvin.protocol import chains
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, SymbolicState, chain_index
 from gym_calvin.protocol.task_specs import TASK_NAMES
+from gym_calvin.protocol.task_start_states import sample_task_initial_state
 from gym_calvin.protocol.tasks import is_task_done
 from gym_calvin.sim.state import SceneState
 
@@ -96,7 +97,7 @@ class TaskEpisode(Episode):
         self.subtasks = (task,)
 
     def start(self, rng: np.random.Generator, seed: int | None, options: dict) -> SymbolicState | None:
-        return None if "scene_obs" in options else chains.sample_task_initial_state(self.subtasks[0], rng)
+        return None if "scene_obs" in options else sample_task_initial_state(self.subtasks[0], rng)
 
 
 class FreePlay(Episode):

@@ -23,7 +23,6 @@ from gym_calvin.protocol.chains import (
     initial_states,
     is_valid_chain,
     next_state,
-    sample_task_initial_state,
 )
 from gym_calvin.protocol.scene_states import (
     BLOCK_YAW_RANGE,
@@ -36,6 +35,7 @@ from gym_calvin.protocol.scene_states import (
     symbolic_state,
 )
 from gym_calvin.protocol.task_specs import TASK_NAMES
+from gym_calvin.protocol.task_start_states import sample_task_initial_state
 from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
 

@@ -146,7 +146,7 @@ def perform(
 
 def success_rates(tasks=TASK_NAMES, trials: int = 20, scene: str = "D", seed: int = 0) -> dict[str, float]:
     """Each task's success rate under its oracle from `trials` random start states in which it
-    applies (`chains.sample_task_initial_state`, drawn by the env's reset)."""
+    applies (`task_start_states.sample_task_initial_state`, drawn by the env's reset)."""
     rates = {}
     for t, task in enumerate(tqdm(tasks, desc="tasks")):
         env = CalvinEnv(scene=scene, task=task, obs_type="state")

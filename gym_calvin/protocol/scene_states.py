@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gym_calvin.protocol.chains import BLOCK_KEYS, SymbolicState, check_symbolic_values, fits_slots
+from gym_calvin.protocol.chains import BLOCK_KEYS, SymbolicState, check_symbolic_values
+from gym_calvin.protocol.task_start_states import fits_slots
 from gym_calvin.sim.assets import (
     BLOCK_HEIGHT,
     DRAWER_CENTER_Y,
