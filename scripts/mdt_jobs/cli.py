@@ -34,7 +34,9 @@ def build_parser(job_class: type, description: str | None) -> argparse.ArgumentP
     for field in dataclasses.fields(job_class):
         meta, default = field.metadata, field.default
         flag = "--" + field.name.replace("_", "-")
-        common = {"help": meta.get("help") or None, "dest": field.name}
+        shown = "" if default is None or default == () or isinstance(default, bool) else f"default: {default}"
+        text = "; ".join(part for part in (meta.get("help", "").replace("%", "%%"), shown) if part)
+        common = {"help": text or None, "dest": field.name}
         if isinstance(default, bool):
             parser.add_argument(flag, action="store_true", **common)
         elif isinstance(default, tuple):

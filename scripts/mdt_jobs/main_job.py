@@ -105,7 +105,7 @@ class MainJob:
     suite: str = option("all_tasks", "single-task suite: all_tasks (the 34) or a comma-separated list of tasks")
     eval_batch_size: int = option(2, "parallel envs in lerobot-eval")
     video_size: int = option(EvalSettings.video_size, "pixels of the evaluation videos' frames")
-    eval_seed: int = option(DEFAULT_SEED, "chain i runs (seed + i) %% 1000; 1500: validation chains 500-599")
+    eval_seed: int = option(DEFAULT_SEED, "chain i runs (seed + i) % 1000; 1500: validation chains 500-599")
     curve_checkpoints: int = option(2, "intermediate checkpoints on the learning curve")
     curve_chains: int = option(50, "chains per intermediate checkpoint")
     curve_task_episodes: int = option(1, "episodes per task per intermediate checkpoint")
