@@ -224,3 +224,7 @@ def main(argv: list[str] | None = None) -> None:
         )
         results.append(goals)
     print(json.dumps(results))
+
+
+if __name__ == "__main__":
+    main()
