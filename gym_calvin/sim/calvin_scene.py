@@ -13,6 +13,9 @@ scenes against calvin_env").
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 import numpy as np
 import pybullet
 from gymnasium.utils import seeding
@@ -160,17 +163,25 @@ def block_load_poses(
 
 def measure_table(table: TableConfig) -> desk_geometry.DeskGeometry:
     """The geometry the play agent plans with, measured on the table loaded alone into a client of
-    its own (`desk_geometry.measure` changes the client's collision filters)."""
+    its own (`desk_geometry.measure` changes the client's collision filters). Measured once per
+    process for a table file as it is on disk: an env rebuilds its world at every reset."""
+    stamp = table.urdf.stat().st_mtime_ns
+    return _measure_table_file(table.urdf, stamp, table.position, table.orientation, table.scaling)
+
+
+@functools.cache
+def _measure_table_file(
+    urdf: Path, stamp: int, position: tuple, orientation: tuple, scaling: float
+) -> desk_geometry.DeskGeometry:
     client = PhysicsClient()
     try:
-        orientation = client.getQuaternionFromEuler(table.orientation)
-        desk = load_urdf(client, table.urdf, table.position, orientation, globalScaling=table.scaling)
+        desk = load_urdf(client, urdf, position, client.getQuaternionFromEuler(orientation), globalScaling=scaling)
         links = links_by_name(client, desk)
         parts = {part: links[name] for name, part in TABLE_LINK_PARTS.items() if part in MEASURED_PARTS}
         try:
             return desk_geometry.measure(client, desk, parts)
         except ValueError as error:
-            raise CheckoutError(f"{table.urdf}: {error}") from error
+            raise CheckoutError(f"{urdf}: {error}") from error
     finally:
         client.close()
 
