@@ -108,7 +108,7 @@ class SceneQueries:
 
     def part_point(self, part: str, point: np.ndarray) -> np.ndarray:
         """A point of a moving desk part at joint value 0, moved to the part's joint value."""
-        return point + self._joint_value(part) * self.geometry.axes[part]
+        return self.geometry.moved_point(part, point, self._joint_value(part))
 
     def _joint_value(self, part: str) -> float:
         state = self.env.scene_state()

@@ -60,9 +60,13 @@ class DeskGeometry:
     axes: dict[str, np.ndarray]  # part -> the world direction its joint moves it
     upper: dict[str, float]  # part -> its joint's upper limit (lower limits are 0)
 
+    def moved_point(self, part: str, point: np.ndarray, q: float) -> np.ndarray:
+        """A point of `part` (given at joint position 0) with the part's joint at `q`."""
+        return point + q * self.axes[part]
+
     def moved(self, part: str, box: PartBox, q: float) -> tuple[np.ndarray, np.ndarray]:
         """Centre and size of a box of `part` with the part's joint at `q`."""
-        return box.center + q * self.axes[part], box.size
+        return self.moved_point(part, box.center, q), box.size
 
     @classmethod
     def from_layout(cls, layout: assets.SceneLayout) -> DeskGeometry:
