@@ -98,7 +98,7 @@ class MDTConfig(PreTrainedConfig):
     embed_dropout: float = 0.0  # docs/mdt.md ("input 0")
     # PyTorch's attention kernel: "auto" (its own choice, a flash kernel on the CPU) or "math" (matmuls
     # and a softmax), faster for MDT's few tokens on a CPU with two threads (BENCHMARKS.md, "Training
-    # throughput"); the main job sets it on the CPU.
+    # throughput"); the main job sets it on the CPU (its --attention-backend).
     attention_backend: str = "auto"
 
     # Observation encoders.

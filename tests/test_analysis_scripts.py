@@ -206,14 +206,37 @@ def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
             ["--eval-seed", "1500"],
             ["--chains", "50"],
             ["--suite", "open_drawer,close_drawer"],
+            ["--attention-backend", "auto"],
         )
     }
-    assert len({p.train_dir for p in paths}) == 5 and len({(p.chains, p.tasks) for p in paths}) == 8
+    assert len({p.train_dir for p in paths}) == 6 and len({(p.chains, p.tasks) for p in paths}) == 9
     assert len({p.dataset for p in paths}) == 2
     assert all(p.chains.parent == p.train_dir == p.tasks.parent for p in paths)
-    for bad in ("goal_sampling", "no_such_field=1", "goal_modalities=both", "preset=paper_d"):
+    for bad in ("goal_sampling", "no_such_field=1", "goal_modalities=both", "preset=paper_d", "attention_backend=auto"):
         with pytest.raises(SystemExit):
             main.parse_args(base + ["--policy-arg", bad])
+
+
+def test_the_job_trains_with_the_math_attention_kernel_on_the_cpu_only(tmp_path):
+    kernels = {}
+    for extra in (
+        [],
+        ["--device", "cuda"],
+        ["--attention-backend", "auto"],
+        ["--device", "cuda", "--attention-backend", "math"],
+    ):
+        job = main.parse_args(["--output-dir", str(tmp_path), *extra])
+        (kernel,) = [arg for arg in main.mdt_policy_args(job) if arg.startswith("--policy.attention_backend=")]
+        kernels[" ".join(extra)] = (
+            kernel.partition("=")[2],
+            main.JobPaths.of(job).train_dir.name.endswith("_math_attention"),
+        )
+    assert kernels == {
+        "": ("math", True),
+        "--device cuda": ("auto", False),
+        "--attention-backend auto": ("auto", False),
+        "--device cuda --attention-backend math": ("math", True),
+    }
 
 
 def test_the_ablations_play_data_is_the_main_jobs_state_only_data(tmp_path, monkeypatch):

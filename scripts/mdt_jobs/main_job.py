@@ -40,7 +40,7 @@ from gym_calvin.protocol.results import (
 )
 from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
-from lerobot_mdt.configuration_mdt import GOAL_MODALITIES, MDTConfig
+from lerobot_mdt.configuration_mdt import ATTENTION_BACKENDS, GOAL_MODALITIES, MDTConfig
 from mdt_jobs.cli import option, parse
 from mdt_jobs.evaluation import (
     BIN,
@@ -52,9 +52,10 @@ from mdt_jobs.evaluation import (
     plot_curve,
     run,
 )
+from mdt_jobs.skills import format_skills, skill_rows, windows_per_task
 
 # MDTConfig fields the job's training command sets from its own flags.
-JOB_POLICY_FIELDS = ("preset", "device", "binary_gripper", "goal_modalities")
+JOB_POLICY_FIELDS = ("preset", "device", "binary_gripper", "goal_modalities", "attention_backend")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,13 @@ class MainJob:
         value_type=Path,
     )
     steps: int = option(15_000, "lerobot-train steps")
+    attention_backend: str | None = option(
+        None,
+        "PyTorch's attention kernel (MDTConfig.attention_backend); unset: math on the CPU, where it is faster "
+        "for MDT's few tokens (BENCHMARKS.md, Training throughput), else auto",
+        choices=ATTENTION_BACKENDS,
+        value_type=str,
+    )
     batch_size: int = option(128)
     device: str = option("cpu")
     chains: int = option(100, "first N of CALVIN's 1000 chains")
@@ -137,6 +145,13 @@ class MainJob:
         if self.dataset is not None and not (self.dataset / "meta" / "info.json").is_file():
             raise ValueError(f"--dataset {self.dataset} is not a LeRobotDataset (no meta/info.json)")
 
+    @property
+    def attention_kernel(self) -> str:
+        """--attention-backend, or the kernel for the job's device where it is unset."""
+        if self.attention_backend is not None:
+            return self.attention_backend
+        return "math" if self.device == "cpu" else "auto"
+
 
 def parse_args(argv: list[str] | None = None) -> MainJob:
     return parse(MainJob, argv, __doc__)
@@ -161,8 +176,12 @@ class JobPaths:
         scene = f"{job.scene}_calvin_scene" if job.calvin_env else job.scene
         generated = out / f"play_{scene}_{job.frames}{cameras}_{job.action_mode}_{job.language_windows}_windows"
         overrides = "".join(f"_{item.replace('=', '-').replace('/', '-')}" for item in sorted(job.policy_arg))
+        # Another kernel gives other floats, so another checkpoint; "auto" (PyTorch's choice) adds nothing.
+        kernel = "" if job.attention_kernel == "auto" else f"_{job.attention_kernel}_attention"
         data = f"_{job.language_windows}_windows" if job.dataset is None else f"_on_{job.dataset.name}"
-        train_dir = out / f"train_{job.preset}_{job.steps}_{job.action_mode}_{job.goal_modalities}{data}{overrides}"
+        train_dir = (
+            out / f"train_{job.preset}_{job.steps}_{job.action_mode}_{job.goal_modalities}{data}{kernel}{overrides}"
+        )
         suite = job.suite.replace(",", "+")
         tasks = f"eval_tasks_{suite}_{job.task_episodes}x_seed_{job.eval_seed}"
         return cls(
@@ -202,6 +221,7 @@ def mdt_policy_args(job: MainJob) -> list[str]:
         f"--policy.device={job.device}",
         "--policy.binary_gripper=true",  # CALVIN's gripper action is exactly +-1
         f"--policy.goal_modalities={job.goal_modalities}",
+        f"--policy.attention_backend={job.attention_kernel}",
         *(f"--policy.{item}" for item in job.policy_arg),
     ]
 
@@ -313,6 +333,8 @@ def run_job(job: MainJob) -> None:
     sections = [
         "## Long-horizon chains\n\n" + format_table(chains),
         "## Single tasks, language goals\n\n" + format_task_table(tasks),
+        "## Per skill: windows of play data, single tasks and chains\n\n"
+        + format_skills(skill_rows(windows_per_task(dataset), tasks["per_task"], chains["per_task"])),
     ]
     if job.cameras:  # goal images need a camera policy
         with stage(timings, timings_path, f"evaluation: single tasks x {job.task_episodes}, image goals"):
