@@ -56,7 +56,7 @@ def test_checkpoints_of_an_empty_run_is_a_clear_error(tmp_path):
 
 
 def test_language_separability_compares_each_evaluation_sentence_with_the_paraphrases():
-    rows = language_separability.separability()
+    rows = language_separability.separability(language_separability.sentence_embeddings())
     assert [row["task"] for row in rows] == list(TRAIN_SENTENCES)
     assert set(TRAIN_SENTENCES) == set(EVAL_SENTENCES)
     for row in rows:
@@ -66,6 +66,14 @@ def test_language_separability_compares_each_evaluation_sentence_with_the_paraph
     by_task = {row["task"]: row for row in rows}
     assert by_task["close_drawer"]["own"] > by_task["close_drawer"]["other"]
     assert by_task["turn_on_led"]["nearest_other"] == "turn_off_led"
+
+
+def test_a_linear_probe_on_the_paraphrases_places_the_evaluation_sentences():
+    """Trained on our paraphrases' frozen embeddings only, a linear classifier puts nearly every one of
+    CALVIN's sentences in its own task: the encoder draws the distinctions the policy needs."""
+    (wrong,) = language_separability.linear_probe(language_separability.sentence_embeddings(), seeds=1)
+    assert all(task != other and task in TRAIN_SENTENCES and other in TRAIN_SENTENCES for task, other in wrong)
+    assert len(wrong) <= 4
 
 
 def test_main_job_timings_survive_a_resumed_run(tmp_path):

@@ -5,7 +5,10 @@ nearest training paraphrase of the same task and of any other task.
     .venv/bin/python scripts/language_separability.py        # all-MiniLM-L6-v2, offline
 
 A task whose evaluation sentence lies nearer another task's paraphrases can only be solved from
-language if the policy learns a finer distinction than the encoder draws.
+language if the policy learns a finer distinction than the encoder draws. Whether such a distinction
+exists in the frozen embeddings at all, the second measure tells: a linear classifier trained on the
+paraphrases' embeddings alone (as a policy's goal projection sees them), asked for the task of each
+evaluation sentence.
 """
 
 from __future__ import annotations
@@ -25,14 +28,29 @@ def embed(tower: SentenceTower, tokenizer, sentences: list[str]) -> torch.Tensor
         return torch.nn.functional.normalize(tower(tokens["input_ids"], tokens["attention_mask"]), dim=-1)
 
 
-def separability(path: str | None = None) -> list[dict]:
-    """Per task: similarity to its own nearest paraphrase, to the nearest other task's, and which."""
+# The linear probe (ours): full-batch Adam on the cross-entropy of unit embeddings scaled by PROBE_SCALE
+# (cosine features span [-1, 1]), long enough to classify every paraphrase right.
+PROBE_SCALE = 10.0
+PROBE_STEPS = 2000
+PROBE_LR = 1e-2
+
+
+def sentence_embeddings(path: str | None = None) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
+    """(tasks, the task of each paraphrase, unit embeddings of the paraphrases, of the evaluation
+    sentences in the order of `tasks`)."""
     tokenizer = AutoTokenizer.from_pretrained(resolve_sentence_encoder(path))
     tower = SentenceTower(path).eval()
     tasks = list(TRAIN_SENTENCES)
     owners = [task for task in tasks for _ in TRAIN_SENTENCES[task]]
     paraphrases = embed(tower, tokenizer, [s for task in tasks for s in TRAIN_SENTENCES[task]])
-    similarity = embed(tower, tokenizer, [EVAL_SENTENCES[task] for task in tasks]) @ paraphrases.T
+    return tasks, owners, paraphrases, embed(tower, tokenizer, [EVAL_SENTENCES[task] for task in tasks])
+
+
+def separability(embeddings: tuple) -> list[dict]:
+    """Per task: similarity to its own nearest paraphrase, to the nearest other task's, and which
+    (`embeddings`: what `sentence_embeddings` returns)."""
+    tasks, owners, paraphrases, evaluation = embeddings
+    similarity = evaluation @ paraphrases.T
     rows = []
     for task, sims in zip(tasks, similarity, strict=True):
         own = max(float(s) for s, owner in zip(sims, owners, strict=True) if owner == task)
@@ -41,11 +59,32 @@ def separability(path: str | None = None) -> list[dict]:
     return rows
 
 
+def linear_probe(embeddings: tuple, seeds: int = 5) -> list[list[tuple[str, str]]]:
+    """Per classifier seed: the (task, predicted task) pairs of the evaluation sentences that a linear
+    classifier trained on the paraphrases' embeddings assigns to another task."""
+    tasks, owners, paraphrases, evaluation = embeddings
+    labels = torch.tensor([tasks.index(owner) for owner in owners])
+    wrong = []
+    for seed in range(seeds):
+        torch.manual_seed(seed)
+        classifier = torch.nn.Linear(paraphrases.shape[1], len(tasks))
+        optimizer = torch.optim.Adam(classifier.parameters(), lr=PROBE_LR)
+        for _ in range(PROBE_STEPS):
+            optimizer.zero_grad()
+            torch.nn.functional.cross_entropy(classifier(PROBE_SCALE * paraphrases), labels).backward()
+            optimizer.step()
+        with torch.no_grad():
+            predicted = classifier(PROBE_SCALE * evaluation).argmax(dim=1).tolist()
+        wrong.append([(task, tasks[p]) for task, p in zip(tasks, predicted, strict=True) if tasks[p] != task])
+    return wrong
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--encoder", default=None, help="a local sentence-encoder directory (default: offline MiniLM)")
     args = parser.parse_args(argv)
-    rows = separability(args.encoder)
+    embeddings = sentence_embeddings(args.encoder)
+    rows = separability(embeddings)
     print("| task | own paraphrase | nearest other task | other |")
     print("|---|---|---|---|")
     for row in rows:
@@ -54,6 +93,14 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"\n{len(confused)} of {len(rows)} evaluation sentences lie at least as near another task's paraphrases: "
         + ", ".join(confused)
+    )
+    wrong = linear_probe(embeddings)
+    correct = [len(rows) - len(w) for w in wrong]
+    print(
+        f"\nA linear classifier trained on the paraphrases' embeddings assigns {sum(correct) / len(correct):.1f} of "
+        f"{len(rows)} evaluation sentences to their own task (mean over {len(wrong)} seeds: {correct}); "
+        "assigned elsewhere: "
+        + (", ".join(sorted({f"{task} -> {other}" for w in wrong for task, other in w})) or "none")
     )
 
 
