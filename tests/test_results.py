@@ -61,6 +61,8 @@ def test_success_rates_and_average_length():
     # lengths 2, 3, 5, 0: at least 1 -> 3 of 4, at least 3 -> 2 of 4, all five -> 1 of 4.
     assert table["success_rates"] == [0.75, 0.75, 0.5, 0.25, 0.25]
     assert table["avg_len"] == 2.5 and table["n_chains"] == 4
+    # Lengths 2, 3, 5, 0: sample variance 13 / 3, over 4 chains.
+    assert table["avg_len_se"] == pytest.approx((13 / 3 / 4) ** 0.5)
     assert success_rates([5] * 3) == [1.0] * 5
 
 
@@ -103,8 +105,8 @@ def test_bad_input():
 def test_format_table_is_markdown_with_the_numbers():
     text = format_table(calvin_table(INFO, chains=CHAINS))
     lines = text.splitlines()
-    assert lines[0].startswith("| Chains | SR 1 |") and lines[0].endswith("Avg. Len. |")
-    assert lines[2] == "| 4 | 75.0% | 75.0% | 50.0% | 25.0% | 25.0% | 2.50 |"
+    assert lines[0].startswith("| Chains | SR 1 |") and lines[0].endswith("Avg. Len. | Std. err. |")
+    assert lines[2] == "| 4 | 75.0% | 75.0% | 50.0% | 25.0% | 25.0% | 2.50 | 1.04 |"
     assert "| open_drawer | 75.0% | 4 |" in lines
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -93,6 +94,16 @@ def merged_chain_records(shards: Sequence[tuple[dict, int]]) -> list[tuple[int, 
     return records
 
 
+def standard_error(lengths: Sequence[int]) -> float:
+    """The standard error of the average length: the chains' sample standard deviation over sqrt(n)
+    (0 for a single chain)."""
+    n = len(lengths)
+    if n < 2:
+        return 0.0
+    mean = sum(lengths) / n
+    return math.sqrt(sum((x - mean) ** 2 for x in lengths) / (n - 1) / n)
+
+
 def success_rates(lengths: Sequence[int]) -> list[float]:
     """SR(1..5): the fraction of chains that completed at least k subtasks."""
     if not lengths:
@@ -135,6 +146,7 @@ def records_table(records: Sequence[tuple[int, int]], chains: Sequence[Sequence[
         "n_chains": len(lengths),
         "success_rates": success_rates(lengths),
         "avg_len": sum(lengths) / len(lengths),
+        "avg_len_se": standard_error(lengths),
         "per_task": per_task_success((chains[index], completed) for index, completed in records),
     }
 
@@ -162,13 +174,13 @@ def task_suite_table(eval_info: dict) -> dict:
 
 def format_table(table: dict) -> str:
     """The chain table as markdown: SR(1..5) and average length, then per-task rates."""
-    header = "| Chains | " + " | ".join(f"SR {k}" for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. |"
+    header = "| Chains | " + " | ".join(f"SR {k}" for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. | Std. err. |"
     lines = [
         header,
-        "|" + "---|" * (CHAIN_LENGTH + 2),
+        "|" + "---|" * (CHAIN_LENGTH + 3),
         f"| {table['n_chains']} | "
         + " | ".join(f"{100 * sr:.1f}%" for sr in table["success_rates"])
-        + f" | {table['avg_len']:.2f} |",
+        + f" | {table['avg_len']:.2f} | {table['avg_len_se']:.2f} |",
         "",
         "| Task | Success | Attempts |",
         "|---|---|---|",
