@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from mdt_jobs.benchmark import gpu_check, suite
+from mdt_jobs.benchmark import gpu_check, suite, train_step
 from mdt_jobs.benchmark.env import measure_env, measure_goal_resets
 from mdt_jobs.benchmark.measure import mdt_chunk_without_decoder_cache, mdt_chunk_without_reuse
 from mdt_jobs.benchmark.policies import QUICK
@@ -161,3 +161,12 @@ def test_gpu_check_runs_at_tiny_sizes_and_writes_a_loadable_checkpoint(tmp_path)
         assert row["fp32"]["samples_per_s"] > 0 and row["bf16_autocast"]["samples_per_s"] > 0
         assert [c["batch_size"] for c in row["chunk"]] == [1, 2] and all(c["chunk_ms"] > 0 for c in row["chunk"])
     assert MDTPolicy.from_pretrained(tmp_path / "ckpt").config.preset == "paper_d"
+
+
+@pytest.mark.parametrize("variant", [train_step.Variant(), train_step.Variant(backend="auto", foreach=True, bf16=True)])
+def test_training_step_variants_train(variant):
+    """Each variant of the training-step benchmark runs the main job's step: finite losses that fall
+    on its fixed batch."""
+    step = train_step.make_step(variant, batch_size=8)
+    losses = [step() for _ in range(5)]
+    assert all(torch.isfinite(torch.tensor(losses))) and losses[-1] < losses[0]

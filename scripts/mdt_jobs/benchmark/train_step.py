@@ -3,18 +3,22 @@
     .venv/bin/python scripts/benchmark_train_step.py --threads 2 --rounds 6
 
 One step is the main job's: MDT's `cpu` preset, language goals only, batch 128 of state-only frames,
-AdamW, gradient clipping, the EMA update. Variants: the attention kernel (`--policy.attention_backend`
-auto / math), AdamW's for-loop (LeRobot's default on the CPU) or foreach update, and with `--compile`
-the transformer stacks through torch.compile. Each round times every variant for `--steps` steps in
-turn, so that the machine's load falls on all alike; the median over rounds is reported, with its
-ratio to the current default (auto, for-loop).
+the math attention kernel, AdamW, gradient clipping, the EMA update. Variants: PyTorch's own kernel
+choice (`--policy.attention_backend=auto`, LeRobot's default), AdamW's foreach update instead of
+its for-loop (LeRobot's default on the CPU), bf16 autocast (fast only where the CPU has native BF16:
+`avx512_bf16` or AMX in `lscpu`), twice the batch (compared in samples per second), and with
+`--compile` the transformer stacks through torch.compile. Each round times every variant for
+`--steps` steps in turn, so that the machine's load falls on all alike; the median over rounds is
+reported, with its ratio to the main job's step.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
+from typing import NamedTuple
 
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
@@ -24,7 +28,16 @@ from lerobot_mdt import MDTConfig, MDTPolicy, make_mdt_pre_post_processors
 SENTENCES = ["open the drawer", "push the red block left", "turn on the led", "lift the blue block"]
 
 
-def make_step(backend: str, foreach: bool, compile_model: bool, batch_size: int):
+class Variant(NamedTuple):
+    backend: str = "math"
+    foreach: bool = False
+    compile_model: bool = False
+    bf16: bool = False
+    batch_scale: int = 1
+
+
+def make_step(variant: Variant, batch_size: int):
+    backend, foreach, compile_model = variant.backend, variant.foreach, variant.compile_model
     features = {
         "observation.state": PolicyFeature(FeatureType.STATE, (15,)),
         "observation.environment_state": PolicyFeature(FeatureType.ENV, (24,)),
@@ -54,7 +67,9 @@ def make_step(backend: str, foreach: bool, compile_model: bool, batch_size: int)
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3, foreach=foreach)
 
     def step() -> float:
-        loss, _ = policy.forward(batch)
+        autocast = torch.autocast("cpu", dtype=torch.bfloat16) if variant.bf16 else contextlib.nullcontext()
+        with autocast:
+            loss, _ = policy.forward(batch)
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
@@ -75,16 +90,17 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     variants = {
-        "auto attention, for-loop AdamW (default)": ("auto", False, False),
-        "math attention, for-loop AdamW": ("math", False, False),
-        "auto attention, foreach AdamW": ("auto", True, False),
-        "math attention, foreach AdamW": ("math", True, False),
+        "the main job's step (math attention, for-loop AdamW)": Variant(),
+        "auto attention (PyTorch's flash kernel)": Variant(backend="auto"),
+        "foreach AdamW": Variant(foreach=True),
+        "bf16 autocast": Variant(bf16=True),
+        f"batch {2 * args.batch_size}": Variant(batch_scale=2),
     }
     if args.compile:
-        variants["math attention, compiled stacks"] = ("math", False, True)
+        variants["compiled stacks"] = Variant(compile_model=True)
     steps, warmup = {}, {}
-    for name, (backend, foreach, compiled) in variants.items():
-        steps[name] = make_step(backend, foreach, compiled, args.batch_size)
+    for name, variant in variants.items():
+        steps[name] = make_step(variant, variant.batch_scale * args.batch_size)
         start = time.perf_counter()
         steps[name]()
         warmup[name] = time.perf_counter() - start
@@ -95,12 +111,19 @@ def main() -> None:
             for _ in range(args.steps):
                 step()
             seconds[name].append((time.perf_counter() - start) / args.steps)
-    base = statistics.median(seconds[next(iter(variants))])
-    print(f"| variant ({args.threads} threads, batch {args.batch_size}) | steps/s | vs default | first step s |")
-    print("|---|---|---|---|")
+    base = statistics.median(seconds[next(iter(variants))]) / args.batch_size
+    print(
+        f"| variant ({args.threads} threads, batch {args.batch_size}) | steps/s | samples/s "
+        "| samples/s vs the main job's | first step s |"
+    )
+    print("|---|---|---|---|---|")
     for name, times in seconds.items():
         median = statistics.median(times)
-        print(f"| {name} | {1 / median:.2f} | {base / median:.2f}x | {warmup[name]:.1f} |")
+        samples = variants[name].batch_scale * args.batch_size
+        print(
+            f"| {name} | {1 / median:.2f} | {samples / median:.0f} | {base * samples / median:.2f}x "
+            f"| {warmup[name]:.1f} |"
+        )
 
 
 if __name__ == "__main__":
