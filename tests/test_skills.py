@@ -45,11 +45,11 @@ def test_skill_rows_add_up_windows_episodes_and_attempts(tmp_path):
     assert rows["stack_block"]["windows"] == 1 and rows["stack_block"]["chain_n"] == 2
     assert list(rows)[0] == "rotate_block"  # CALVIN's task order
     table = format_skills(rows)
-    assert "| move_drawer | 2 | 3 (75%) | 9/10 (90%) | 1/3 (33%) |" in table
-    assert "| rotate_block | 6 | 0 (0%) | - | - |" in table
+    assert "| move_drawer | 2 | 3 | 2 | 9/10 (90%) | 1/3 (33%) |" in table
+    assert "| rotate_block | 6 | 0 | 0 | - | - |" in table
 
 
 def test_a_dataset_without_the_window_file_leaves_the_windows_unknown(tmp_path):
     assert windows_per_task(tmp_path) is None
     table = format_skills(skill_rows(None, {"open_drawer": {"episodes": 5, "successes": 2}}, {}))
-    assert "| move_drawer | 2 | - | 2/5 (40%) | - |" in table
+    assert "| move_drawer | 2 | - | - | 2/5 (40%) | - |" in table

@@ -57,15 +57,15 @@ def _rate(successes: int, n: int) -> str:
 
 def format_skills(rows: dict[str, dict]) -> str:
     """The per-skill table as markdown."""
-    total = sum(row["windows"] or 0 for row in rows.values())
     lines = [
-        "| skill | tasks | windows (share) | single tasks | in the chains |",
-        "|---|---|---|---|---|",
+        "| skill | tasks | windows | windows per task | single tasks | in the chains |",
+        "|---|---|---|---|---|---|",
     ]
     for skill, row in rows.items():
-        share = f"{row['windows']} ({100 * row['windows'] / total:.0f}%)" if total else "-"
+        known = row["windows"] is not None
+        windows = f"{row['windows']} | {row['windows'] / row['tasks']:.0f}" if known else "- | -"
         lines.append(
-            f"| {skill} | {row['tasks']} | {share} | {_rate(row['solo'], row['solo_n'])} "
+            f"| {skill} | {row['tasks']} | {windows} | {_rate(row['solo'], row['solo_n'])} "
             f"| {_rate(row['chain'], row['chain_n'])} |"
         )
     return "\n".join(lines)
