@@ -21,29 +21,32 @@ def skill_of(task: str) -> str:
     return f"toggle_{spec.args['light']}" if spec.family == "toggle_light" else spec.family
 
 
-def windows_per_task(dataset: Path) -> dict[str, int] | None:
-    """Labelled windows per task in a play dataset (0 for a task without any); None for a dataset
-    without the play data's window file (`meta/language_annotations.parquet`)."""
+def windows_per_task(dataset: Path) -> dict[str, tuple[int, int]] | None:
+    """(labelled windows, frames in them) per task in a play dataset, (0, 0) for a task without any;
+    None for a dataset without the play data's window file (`meta/language_annotations.parquet`)."""
     try:
-        counts = read_language_annotations(dataset)["task_name"].value_counts()
+        annotations = read_language_annotations(dataset)
     except FileNotFoundError:
         return None
-    return {task: int(counts.get(task, 0)) for task in TASK_SPECS}
+    frames = (annotations["end_index"] - annotations["start_index"] + 1).groupby(annotations["task_name"])
+    counts, totals = frames.size(), frames.sum()
+    return {task: (int(counts.get(task, 0)), int(totals.get(task, 0))) for task in TASK_SPECS}
 
 
-COUNTS = ("tasks", "windows", "solo", "solo_n", "chain", "chain_n")
+COUNTS = ("tasks", "windows", "frames", "solo", "solo_n", "chain", "chain_n")
 
 
-def skill_rows(windows: dict[str, int] | None, tasks: dict, chains: dict) -> dict[str, dict]:
-    """Per skill, in the order of CALVIN's tasks: its tasks, windows (None where unknown), and
-    successes over episodes or attempts, from `windows_per_task` and the per-task tables of
-    `task_suite_table` / `calvin_table`."""
+def skill_rows(windows: dict[str, tuple[int, int]] | None, tasks: dict, chains: dict) -> dict[str, dict]:
+    """Per skill, in the order of CALVIN's tasks: its tasks, windows and their frames (None where
+    unknown), and successes over episodes or attempts, from `windows_per_task` and the per-task
+    tables of `task_suite_table` / `calvin_table`."""
     rows: dict[str, dict] = {}
     for task in TASK_SPECS:
         row = rows.setdefault(skill_of(task), dict.fromkeys(COUNTS, 0))
         single, chained = tasks.get(task, {}), chains.get(task, {})
         row["tasks"] += 1
-        row["windows"] = None if windows is None else row["windows"] + windows.get(task, 0)
+        for key, count in zip(("windows", "frames"), (0, 0) if windows is None else windows[task], strict=True):
+            row[key] = None if windows is None else row[key] + count
         row["solo"] += single.get("successes", 0)
         row["solo_n"] += single.get("episodes", 0)
         row["chain"] += chained.get("successes", 0)
@@ -58,12 +61,13 @@ def _rate(successes: int, n: int) -> str:
 def format_skills(rows: dict[str, dict]) -> str:
     """The per-skill table as markdown."""
     lines = [
-        "| skill | tasks | windows | windows per task | single tasks | in the chains |",
-        "|---|---|---|---|---|---|",
+        "| skill | tasks | windows | windows per task | labelled frames per task | single tasks | in the chains |",
+        "|---|---|---|---|---|---|---|",
     ]
     for skill, row in rows.items():
+        n = row["tasks"]
         known = row["windows"] is not None
-        windows = f"{row['windows']} | {row['windows'] / row['tasks']:.0f}" if known else "- | -"
+        windows = f"{row['windows']} | {row['windows'] / n:.0f} | {row['frames'] / n:,.0f}" if known else "- | - | -"
         lines.append(
             f"| {skill} | {row['tasks']} | {windows} | {_rate(row['solo'], row['solo_n'])} "
             f"| {_rate(row['chain'], row['chain_n'])} |"
