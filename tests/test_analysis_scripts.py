@@ -6,6 +6,8 @@ import json
 
 import draccus
 import pytest
+import torch
+from policy_helpers import raw_batch, tiny_policy
 
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
@@ -74,6 +76,24 @@ def test_a_linear_probe_on_the_paraphrases_places_the_evaluation_sentences():
     (wrong,) = language_separability.linear_probe(language_separability.sentence_embeddings(), seeds=1)
     assert all(task != other and task in TRAIN_SENTENCES and other in TRAIN_SENTENCES for task, other in wrong)
     assert len(wrong) <= 4
+
+
+def test_a_policys_goal_tokens_are_compared_like_the_sentences(tmp_path):
+    """A saved MDT policy's goal tokens of every paraphrase and evaluation sentence, through its own
+    language tower and goal projection: unit vectors, one per sentence, ready for `separability`."""
+    policy, pre, _ = tiny_policy("cpu")
+    policy.save_pretrained(tmp_path)
+    tasks, owners, paraphrases, evaluation = language_separability.policy_goal_tokens(str(tmp_path))
+    assert tasks == list(TRAIN_SENTENCES) and len(owners) == len(paraphrases) == sum(map(len, TRAIN_SENTENCES.values()))
+    assert evaluation.shape == (len(tasks), policy.config.hidden_dim) == (len(tasks), paraphrases.shape[1])
+    assert torch.allclose(paraphrases.norm(dim=-1), torch.ones(len(paraphrases)))
+    # The token the policy acts on for the first task's evaluation sentence, through its preprocessor.
+    batch = pre(raw_batch(policy.config, batch_size=1, tasks=[EVAL_SENTENCES[tasks[0]]]))
+    with torch.no_grad():
+        token = policy.model.language_goal_token(policy.goals.text_embeddings(batch, torch.tensor([0])))
+    assert torch.allclose(torch.nn.functional.normalize(token.squeeze(1), dim=-1)[0], evaluation[0], atol=1e-5)
+    rows = language_separability.separability((tasks, owners, paraphrases, evaluation))
+    assert [row["task"] for row in rows] == tasks
 
 
 def test_main_job_timings_survive_a_resumed_run(tmp_path):

@@ -3,12 +3,16 @@ training paraphrases: for each task, the cosine similarity of its evaluation sen
 nearest training paraphrase of the same task and of any other task.
 
     .venv/bin/python scripts/language_separability.py        # all-MiniLM-L6-v2, offline
+    .venv/bin/python scripts/language_separability.py --checkpoint <run>/checkpoints/last/pretrained_model
 
 A task whose evaluation sentence lies nearer another task's paraphrases can only be solved from
 language if the policy learns a finer distinction than the encoder draws. Whether such a distinction
 exists in the frozen embeddings at all, the second measure tells: a linear classifier trained on the
 paraphrases' embeddings alone (as a policy's goal projection sees them), asked for the task of each
-evaluation sentence.
+evaluation sentence. With --checkpoint the first measure is also taken where the policy acts on it:
+among the goal tokens that a trained MDT policy makes of the sentences (its frozen language tower,
+then its learned goal projection), so a task whose instruction the policy reads as another's shows
+up without a rollout.
 """
 
 from __future__ import annotations
@@ -46,6 +50,33 @@ def sentence_embeddings(path: str | None = None) -> tuple[list[str], list[str], 
     return tasks, owners, paraphrases, embed(tower, tokenizer, [EVAL_SENTENCES[task] for task in tasks])
 
 
+def policy_goal_tokens(checkpoint: str) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
+    """`sentence_embeddings`' tuple with each sentence as the MDT policy at `checkpoint` turns it
+    into a goal token (unit vectors)."""
+    from lerobot_mdt.modeling_mdt import MDTPolicy
+    from lerobot_mdt.processor_mdt import MDTGoalTokenizerStep
+
+    policy = MDTPolicy.from_pretrained(checkpoint).eval()
+    config = policy.config
+    tokenizer = MDTGoalTokenizerStep(
+        kind=config.language_encoder,
+        clip_model=config.clip_text_model,
+        sentence_encoder_path=config.sentence_encoder_path,
+        max_length=config.max_text_tokens,
+    )
+
+    def tokens(sentences: list[str]) -> torch.Tensor:
+        ids, mask = tokenizer.tokenize(sentences)
+        with torch.no_grad():
+            token = policy.model.language_goal_token(policy.goals.language_tower(ids, mask).float())
+        return torch.nn.functional.normalize(token.squeeze(1), dim=-1)
+
+    tasks = list(TRAIN_SENTENCES)
+    owners = [task for task in tasks for _ in TRAIN_SENTENCES[task]]
+    paraphrases = tokens([s for task in tasks for s in TRAIN_SENTENCES[task]])
+    return tasks, owners, paraphrases, tokens([EVAL_SENTENCES[task] for task in tasks])
+
+
 def separability(embeddings: tuple) -> list[dict]:
     """Per task: similarity to its own nearest paraphrase, to the nearest other task's, and which
     (`embeddings`: what `sentence_embeddings` returns)."""
@@ -79,21 +110,30 @@ def linear_probe(embeddings: tuple, seeds: int = 5) -> list[list[tuple[str, str]
     return wrong
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--encoder", default=None, help="a local sentence-encoder directory (default: offline MiniLM)")
-    args = parser.parse_args(argv)
-    embeddings = sentence_embeddings(args.encoder)
-    rows = separability(embeddings)
-    print("| task | own paraphrase | nearest other task | other |")
+def print_separability(rows: list[dict], space: str) -> None:
+    print(f"\nIn {space}:\n\n| task | own paraphrase | nearest other task | other |")
     print("|---|---|---|---|")
     for row in rows:
         print(f"| {row['task']} | {row['own']:.2f} | {row['nearest_other']} | {row['other']:.2f} |")
     confused = [row["task"] for row in rows if row["other"] >= row["own"]]
     print(
         f"\n{len(confused)} of {len(rows)} evaluation sentences lie at least as near another task's paraphrases: "
-        + ", ".join(confused)
+        + (", ".join(confused) or "none")
     )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--encoder", default=None, help="a local sentence-encoder directory (default: offline MiniLM)")
+    parser.add_argument(
+        "--checkpoint", default=None, help="also a trained MDT policy's goal tokens (a pretrained_model)"
+    )
+    args = parser.parse_args(argv)
+    embeddings = sentence_embeddings(args.encoder)
+    rows = separability(embeddings)
+    print_separability(rows, "the sentence encoder")
+    if args.checkpoint:
+        print_separability(separability(policy_goal_tokens(args.checkpoint)), "the policy's goal tokens")
     wrong = linear_probe(embeddings)
     correct = [len(rows) - len(w) for w in wrong]
     print(
