@@ -53,6 +53,16 @@ class MDTGoalTokenizerStep(ObservationProcessorStep):
         else:
             raise ValueError(f"unknown tokenizer kind {self.kind!r}; valid: 'clip', 'sentence_transformer'")
 
+    @classmethod
+    def for_config(cls, config: MDTConfig) -> MDTGoalTokenizerStep:
+        """The tokenizer of `config`'s language tower."""
+        return cls(
+            kind=config.language_encoder,
+            clip_model=config.clip_text_model,
+            sentence_encoder_path=config.sentence_encoder_path,
+            max_length=config.max_text_tokens,
+        )
+
     def tokenize(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         if self.kind == "clip":
             tokens = self._tokenizer(texts, context_length=self.max_length)
@@ -132,12 +142,7 @@ def make_mdt_pre_post_processors(
     The default steps keep LeRobot's names (lerobot-eval and fine-tuning override them by name).
     """
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    tokenizer = MDTGoalTokenizerStep(
-        kind=config.language_encoder,
-        clip_model=config.clip_text_model,
-        sentence_encoder_path=config.sentence_encoder_path,
-        max_length=config.max_text_tokens,
-    )
+    tokenizer = MDTGoalTokenizerStep.for_config(config)
     return make_policy_processor_pipelines(
         input_steps=[steps.rename_observations, steps.add_batch_dim, tokenizer, steps.to_device, steps.normalize],
         output_steps=[

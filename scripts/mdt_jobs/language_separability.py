@@ -18,6 +18,7 @@ up without a rollout.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 import torch
 from transformers import AutoTokenizer
@@ -39,31 +40,31 @@ PROBE_STEPS = 2000
 PROBE_LR = 1e-2
 
 
-def sentence_embeddings(path: str | None = None) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
-    """(tasks, the task of each paraphrase, unit embeddings of the paraphrases, of the evaluation
-    sentences in the order of `tasks`)."""
-    tokenizer = AutoTokenizer.from_pretrained(resolve_sentence_encoder(path))
-    tower = SentenceTower(path).eval()
+def encoded_sentences(
+    encode: Callable[[list[str]], torch.Tensor],
+) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
+    """(tasks, the task of each paraphrase, `encode` of the paraphrases, of the evaluation sentences
+    in the order of `tasks`); `encode` maps sentences to unit vectors."""
     tasks = list(TRAIN_SENTENCES)
     owners = [task for task in tasks for _ in TRAIN_SENTENCES[task]]
-    paraphrases = embed(tower, tokenizer, [s for task in tasks for s in TRAIN_SENTENCES[task]])
-    return tasks, owners, paraphrases, embed(tower, tokenizer, [EVAL_SENTENCES[task] for task in tasks])
+    paraphrases = encode([s for task in tasks for s in TRAIN_SENTENCES[task]])
+    return tasks, owners, paraphrases, encode([EVAL_SENTENCES[task] for task in tasks])
+
+
+def sentence_embeddings(path: str | None = None) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
+    """`encoded_sentences` under the frozen sentence encoder at `path` (default: offline MiniLM)."""
+    tokenizer = AutoTokenizer.from_pretrained(resolve_sentence_encoder(path))
+    tower = SentenceTower(path).eval()
+    return encoded_sentences(lambda sentences: embed(tower, tokenizer, sentences))
 
 
 def policy_goal_tokens(checkpoint: str) -> tuple[list[str], list[str], torch.Tensor, torch.Tensor]:
-    """`sentence_embeddings`' tuple with each sentence as the MDT policy at `checkpoint` turns it
-    into a goal token (unit vectors)."""
+    """`encoded_sentences` as the goal tokens that the MDT policy at `checkpoint` makes of them."""
     from lerobot_mdt.modeling_mdt import MDTPolicy
     from lerobot_mdt.processor_mdt import MDTGoalTokenizerStep
 
     policy = MDTPolicy.from_pretrained(checkpoint).eval()
-    config = policy.config
-    tokenizer = MDTGoalTokenizerStep(
-        kind=config.language_encoder,
-        clip_model=config.clip_text_model,
-        sentence_encoder_path=config.sentence_encoder_path,
-        max_length=config.max_text_tokens,
-    )
+    tokenizer = MDTGoalTokenizerStep.for_config(policy.config)
 
     def tokens(sentences: list[str]) -> torch.Tensor:
         ids, mask = tokenizer.tokenize(sentences)
@@ -71,15 +72,12 @@ def policy_goal_tokens(checkpoint: str) -> tuple[list[str], list[str], torch.Ten
             token = policy.model.language_goal_token(policy.goals.language_tower(ids, mask).float())
         return torch.nn.functional.normalize(token.squeeze(1), dim=-1)
 
-    tasks = list(TRAIN_SENTENCES)
-    owners = [task for task in tasks for _ in TRAIN_SENTENCES[task]]
-    paraphrases = tokens([s for task in tasks for s in TRAIN_SENTENCES[task]])
-    return tasks, owners, paraphrases, tokens([EVAL_SENTENCES[task] for task in tasks])
+    return encoded_sentences(tokens)
 
 
 def separability(embeddings: tuple) -> list[dict]:
     """Per task: similarity to its own nearest paraphrase, to the nearest other task's, and which
-    (`embeddings`: what `sentence_embeddings` returns)."""
+    (`embeddings`: what `encoded_sentences` returns)."""
     tasks, owners, paraphrases, evaluation = embeddings
     similarity = evaluation @ paraphrases.T
     rows = []

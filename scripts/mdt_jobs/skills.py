@@ -45,8 +45,11 @@ def skill_rows(windows: dict[str, tuple[int, int]] | None, tasks: dict, chains: 
         row = rows.setdefault(skill_of(task), dict.fromkeys(COUNTS, 0))
         single, chained = tasks.get(task, {}), chains.get(task, {})
         row["tasks"] += 1
-        for key, count in zip(("windows", "frames"), (0, 0) if windows is None else windows[task], strict=True):
-            row[key] = None if windows is None else row[key] + count
+        if windows is None:
+            row["windows"] = row["frames"] = None
+        else:
+            row["windows"] += windows[task][0]
+            row["frames"] += windows[task][1]
         row["solo"] += single.get("successes", 0)
         row["solo_n"] += single.get("episodes", 0)
         row["chain"] += chained.get("successes", 0)

@@ -37,7 +37,6 @@ class Variant(NamedTuple):
 
 
 def make_step(variant: Variant, batch_size: int):
-    backend, foreach, compile_model = variant.backend, variant.foreach, variant.compile_model
     features = {
         "observation.state": PolicyFeature(FeatureType.STATE, (15,)),
         "observation.environment_state": PolicyFeature(FeatureType.ENV, (24,)),
@@ -48,8 +47,8 @@ def make_step(variant: Variant, batch_size: int):
         output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
         device="cpu",
         goal_modalities="language_only",
-        attention_backend=backend,
-        compile_model=compile_model,
+        attention_backend=variant.backend,
+        compile_model=variant.compile_model,
     )
     torch.manual_seed(0)
     policy = MDTPolicy(config).train()
@@ -64,7 +63,7 @@ def make_step(variant: Variant, batch_size: int):
             "task": [SENTENCES[i % len(SENTENCES)] for i in range(batch_size)],
         }
     )
-    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3, foreach=foreach)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3, foreach=variant.foreach)
 
     def step() -> float:
         autocast = torch.autocast("cpu", dtype=torch.bfloat16) if variant.bf16 else contextlib.nullcontext()
