@@ -49,13 +49,15 @@ _CPU = dict(
     n_heads=4,
     sigma_conditioning="adaln",
     language_encoder="sentence_transformer",
-    goal_projection="mlp",
+    # The paper's single Linear: on the validation chains it matched or beat the code's MLP on both
+    # training seeds (RESULTS.md, "The goal projection").
+    goal_projection="linear",
     sigma_embedding_mult=2,
     transformer_weight_decay=0.05,
     alignment_projection_dim=128,
-    # Ours: the published dropouts are meant for ~86M parameters and ~20M samples; this 1.75M model
-    # underfits with them in an hour of CPU training (RESULTS.md, "The cpu preset's dropout and
-    # learning rate").
+    # Ours: the published dropouts are meant for ~86M parameters and ~20M samples; this model of under
+    # 2M parameters underfits with them in an hour of CPU training (RESULTS.md, "The cpu preset's
+    # dropout and learning rate").
     attn_dropout=0.0,
     resid_dropout=0.0,
     mlp_dropout=0.0,
