@@ -48,6 +48,10 @@ LANGUAGE_GOAL_TYPES = ("language", "train_language")
 
 # Finger opening that closes the gripper on the 4 cm side of a block (CALVIN's block height).
 GRASPED_BLOCK_OPENING = BLOCK_HEIGHT
+# The inverse kinematics that brings the hand to a grasped block's start position: at most this many
+# solves until the tool-centre point is this close (m).
+IK_MAX_SOLVES = 20
+IK_TOLERANCE = 5e-4
 
 
 def _check_choice(name: str, value: str, choices) -> None:
@@ -102,7 +106,8 @@ class CalvinEnv(gym.Env):
     ## Starting State
     long_horizon: the chain's start state by CALVIN's rule (reset option "chain_index"; without it a
     seeded reset runs chain `chain_index(seed)`, an unseeded one a random chain). A task: a random
-    start state in which the task applies. free_play: one of CALVIN's start states. Reset options
+    start state in which the task applies; a block that starts in the hand is held over the table
+    (`scene_states.grasped_block_pos`). free_play: one of CALVIN's start states. Reset options
     "scene_obs" (24, CALVIN's block order) and "robot_obs" (15) start from a given state instead;
     other keys are ignored (LeRobot adds its own).
 
@@ -353,10 +358,31 @@ class CalvinEnv(gym.Env):
                 raise ValueError(f"robot_obs must be {ROBOT_OBS_DIM} finite values, got {robot_obs!r}")
             self._robot.reset(robot_obs[7:14], gripper_opening=robot_obs[6], gripper_action=robot_obs[14])
         elif symbolic is not None and chains.grasped_block(symbolic) is not None:
-            # initial_scene_obs put the grasped block at the neutral tool pose: close on it.
-            self._robot.reset(gripper_opening=GRASPED_BLOCK_OPENING, gripper_action=-1)
+            # initial_scene_obs put the grasped block over the table: bring the hand there, close on it.
+            joints = self._arm_joints_at(scene_states.grasped_block_pos(self.scene))
+            self._robot.reset(joints, gripper_opening=GRASPED_BLOCK_OPENING, gripper_action=-1)
         else:
             self._robot.reset()
+
+    def _arm_joints_at(self, tcp_pos: np.ndarray) -> np.ndarray:
+        """Arm joints that put the tool-centre point at `tcp_pos` in the neutral orientation.
+
+        The robot's inverse kinematics, solved again from each solution with its aim moved by what
+        the last one missed: one solve stops short of a move this long, and the IK's pull towards the
+        rest pose leaves a few millimetres however often it is repeated with the same aim.
+        """
+        robot = self._robot
+        robot.reset()
+        orientation = self._p.getQuaternionFromEuler(robot.tool_pose()[1].tolist())
+        aim = np.array(tcp_pos, dtype=float)
+        for _ in range(IK_MAX_SOLVES):
+            joints = robot._solve_ik(aim.tolist(), orientation)
+            robot.reset(joints)
+            miss = tcp_pos - robot.tool_pose()[0]
+            if np.linalg.norm(miss) < IK_TOLERANCE:
+                return joints
+            aim += miss
+        raise RuntimeError(f"{robot.urdf_name}: inverse kinematics does not reach the tool position {tcp_pos}")
 
     def step(self, action):
         if self._needs_reset:

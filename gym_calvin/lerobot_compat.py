@@ -1,9 +1,8 @@
 """The LeRobot internals gym_calvin leans on, in one place, and config errors that reach the CLI.
 
 `_LazyAsyncVectorEnv` and `freeze_after_episode_end` are private helpers of `lerobot.envs.utils`
-(LeRobot 0.6) that its own multi-task envs use, and `lerobot_train.make_train_eval_datasets` is where
-`run_lerobot_train` hands `lerobot-train`'s datasets to a wrapper (MDT's in-memory training);
-`tests/test_lerobot_compat.py` fails loudly when LeRobot renames or reshapes them.
+(LeRobot 0.6) that its own multi-task envs use; `tests/test_lerobot_compat.py` fails loudly when
+LeRobot renames or reshapes them.
 
 draccus, which builds `--policy.*` and `--env.*` configs for LeRobot's CLIs, replaces a ValueError or
 TypeError raised while it instantiates a config by "Couldn't instantiate class X using the given
@@ -13,12 +12,12 @@ MDT preset 'paper-d'; valid presets: ...") as the reason the option could not be
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 
-__all__ = ["ConfigError", "LazyAsyncVectorEnv", "config_errors", "freeze_after_episode_end", "run_lerobot_train"]
+__all__ = ["ConfigError", "LazyAsyncVectorEnv", "config_errors", "freeze_after_episode_end"]
 
 LazyAsyncVectorEnv = _LazyAsyncVectorEnv  # an AsyncVectorEnv whose workers start when first used
 
@@ -35,13 +34,3 @@ def config_errors(config_name: str) -> Iterator[None]:
     except (ValueError, TypeError) as error:
         message = str(error) if config_name in str(error) else f"{config_name}: {error}"
         raise ConfigError(message) from error
-
-
-def run_lerobot_train(wrap_datasets: Callable[[tuple], tuple]) -> None:
-    """`lerobot-train` itself (its command line, loop, checkpoints and logs), with the (train, eval)
-    datasets it makes passed through `wrap_datasets` before training starts."""
-    from lerobot.scripts import lerobot_train
-
-    make_datasets = lerobot_train.make_train_eval_datasets
-    lerobot_train.make_train_eval_datasets = lambda cfg: wrap_datasets(make_datasets(cfg))
-    lerobot_train.main()

@@ -16,6 +16,9 @@ GOAL_IMAGE = "observation.images.goal"
 GOAL_STATE = GOAL_PREFIX + "state"
 GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
 TASK = "task"
+# The last frame of a labelled training sample's window (its goal frame; -1: none), set by
+# `LabelledShareDataset`: with overlapping windows a frame's own `task` run need not be the sample's.
+GOAL_WINDOW_END = GOAL_PREFIX + "window_end"
 
 
 def module_name(key: str) -> str:
@@ -46,13 +49,6 @@ def select_rows(batch: dict, mask: Tensor) -> dict:
         else:
             out[key] = value
     return out
-
-
-def same_goal(a: tuple[list[str] | None, list[Tensor]], b: tuple[list[str] | None, list[Tensor]] | None) -> bool:
-    """Whether two (instructions, goal tensors) pairs are the same goals."""
-    if b is None or a[0] != b[0] or len(a[1]) != len(b[1]):
-        return False
-    return all(x.shape == y.shape and torch.equal(x, y) for x, y in zip(a[1], b[1], strict=True))
 
 
 def language_mask(batch: dict, batch_size: int, device: torch.device) -> Tensor:

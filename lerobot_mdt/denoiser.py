@@ -17,6 +17,7 @@ from torch import Tensor
 
 from .configuration_mdt import MDTConfig
 from .edm import (
+    NoiseSampler,
     edm_scalings,
     edm_training_target,
     get_sampler,
@@ -79,9 +80,13 @@ class EDMDenoiser:
         options = {"rho": c.karras_rho} if c.noise_schedule == "karras" else {}
         return get_schedule(c.noise_schedule)(c.num_inference_steps, c.sigma_min, c.sigma_max, device=device, **options)
 
-    def sample(self, network: Network, shape: tuple[int, ...], sigmas: Tensor) -> Tensor:
-        """Chunks of `shape` drawn from noise at sigma_max by the configured sampler over `sigmas`."""
+    def sample(
+        self, network: Network, shape: tuple[int, ...], sigmas: Tensor, noise_sampler: NoiseSampler | None = None
+    ) -> Tensor:
+        """Chunks of `shape` drawn from noise at sigma_max by the configured sampler over `sigmas`; every
+        noise draw comes from noise_sampler(x) when given (one generator per env when acting), else torch's."""
         c = self.config
-        x = torch.randn(*shape, device=sigmas.device) * c.sigma_max
-        options = {"eta": c.ancestral_eta} if c.sampler == "euler_ancestral" else {}
+        x = torch.empty(*shape, device=sigmas.device)
+        x = (noise_sampler(x) if noise_sampler is not None else torch.randn_like(x)) * c.sigma_max
+        options = {"eta": c.ancestral_eta, "noise_sampler": noise_sampler} if c.sampler == "euler_ancestral" else {}
         return get_sampler(c.sampler)(lambda x, sigma: self.denoise(network, x, sigma), x, sigmas, **options)

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 Denoiser = Callable[[Tensor, Tensor], Tensor]
+NoiseSampler = Callable[[Tensor], Tensor]  # x -> standard normal noise shaped like x
 
 SIGMA_DATA = 0.5  # MDT paper and code: sigma_data = 0.5 (docs/mdt.md, Diffusion)
 TRAIN_NOISE_LOC = math.log(0.5)  # MDT code: log-logistic training noise, loc = ln 0.5
@@ -213,14 +214,17 @@ def sample_euler(denoise: Denoiser, x: Tensor, sigmas: Tensor) -> Tensor:
 
 
 def sample_euler_ancestral(
-    denoise: Denoiser, x: Tensor, sigmas: Tensor, eta: float = 1.0, generator: torch.Generator | None = None
+    denoise: Denoiser, x: Tensor, sigmas: Tensor, eta: float = 1.0, noise_sampler: NoiseSampler | None = None
 ) -> Tensor:
-    """Euler step down to sigma_down, then fresh noise of std sigma_up (none on the final step to 0)."""
+    """Euler step down to sigma_down, then fresh noise of std sigma_up (none on the final step to 0).
+
+    noise_sampler(x) draws standard normal noise shaped like x (k-diffusion's argument); default torch.randn_like."""
+    noise_sampler = noise_sampler or torch.randn_like
     for sigma, sigma_next in _steps(sigmas):
         sigma_down, sigma_up = ancestral_step(sigma, sigma_next, eta)
         x = _euler_step(x, _denoise_at(denoise, x, sigma), sigma, sigma_down)
         if sigma_up > 0:
-            x = x + sigma_up * torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            x = x + sigma_up * noise_sampler(x)
     return x
 
 

@@ -6,7 +6,9 @@ episode, seen as its static image (`goal.image`) or, in the state presets, as it
 and CLIP's image tower for CLIP image goals), the dataset's mean and std of each goal state (the goal
 states arrive raw, so they are standardised here, as LeRobot's normaliser standardises observations),
 the cache of sentence embeddings (the tower never changes) and, during training, the play-goal
-sampler that fills goal frames from the dataset (`lerobot_mdt.goals`).
+sampler that fills goal frames from the dataset (`lerobot_mdt.goals`). A frozen image tower's goal
+embeddings come from a per-frame cache of its outputs (`lerobot_mdt.goal_cache`), built on first use
+on the tower's device; goal images from the env (acting) still go through the tower.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from torch import Tensor, nn
 from .batch_inputs import (
     GOAL_ENV_STATE,
     GOAL_IMAGE,
+    GOAL_PREFIX,
     GOAL_STATE,
+    GOAL_WINDOW_END,
     TASK,
     goal_key,
     language_mask,
@@ -28,8 +32,12 @@ from .batch_inputs import (
 )
 from .configuration_mdt import MDTConfig
 from .encoders import ClipImageTower, ClipTextTower, SentenceTower
+from .goal_cache import GoalEmbeddingCache
 from .goals import PlayGoals
 from .model_mdt import MDTModel
+
+# The frozen image tower's embedding of a training sample's goal frame (B, embed_dim), looked up in the cache.
+GOAL_IMAGE_EMBEDDING = GOAL_PREFIX + "image_embedding"
 
 
 class GoalConditioning(nn.Module):
@@ -58,7 +66,9 @@ class GoalConditioning(nn.Module):
         )
         for name, value in self.goal_state_stats(dataset_stats).items():
             self.register_buffer(name, value)
+        self.dataset_meta = dataset_meta
         self.play_goals = self._play_goals(dataset_meta) if dataset_meta is not None else None
+        self._goal_embeddings: GoalEmbeddingCache | None = None
         self._text_cache: dict[str, Tensor] = {}
 
     @property
@@ -97,7 +107,8 @@ class GoalConditioning(nn.Module):
         return PlayGoals(
             dataset_meta,
             state_keys=self.state_keys if c.goal_image_encoder == "state" else [],
-            image_key=None if c.goal_image_encoder == "state" else static_camera_key(self.camera_keys),
+            # Raw goal images for the trained ResNet; a frozen tower's embeddings come from the cache.
+            image_key=static_camera_key(self.camera_keys) if c.goal_image_encoder == "resnet18" else None,
             sampling=c.goal_sampling,
             p=c.goal_geometric_p,
             min_window=c.goal_min_window,
@@ -106,24 +117,46 @@ class GoalConditioning(nn.Module):
         )
 
     def add_play_goals(self, batch: dict, has_language: Tensor) -> dict:
-        """Training batches carry no goals: sample each sample's goal frame from the dataset."""
-        if self.play_goals is None or "index" not in batch or self.has_goal_frame(batch):
+        """Training batches carry no goals: sample each sample's goal frame from the dataset (a
+        language-only policy reads none)."""
+        if (
+            self.play_goals is None
+            or "index" not in batch
+            or self.has_goal_frame(batch)
+            or self.config.goal_modalities == "language_only"
+        ):
             return batch
-        index = self.play_goals.goal_index(batch["index"], has_language)
-        goals = self.play_goals.goals(index, batch["index"].device)
+        device = batch["index"].device
+        index = self.play_goals.goal_index(batch["index"], has_language, window_end=batch.get(GOAL_WINDOW_END))
         batch = dict(batch)
-        for key, value in goals.items():
+        for key, value in self.play_goals.goals(index, device).items():
             batch[GOAL_IMAGE if key in self.camera_keys else goal_key(key)] = value
+        if self.goal_image_tower is not None:
+            batch[GOAL_IMAGE_EMBEDDING] = self.goal_embeddings()[index].to(device).float()
         return batch
 
+    def goal_embeddings(self) -> GoalEmbeddingCache:
+        """The frozen image tower's embedding of every static frame of the training dataset, loaded or
+        built on first use (by then LeRobot has moved the tower to its device)."""
+        if self._goal_embeddings is None:
+            self._goal_embeddings = GoalEmbeddingCache(
+                self.dataset_meta,
+                static_camera_key(self.camera_keys),
+                self.goal_image_tower,
+                self.config.clip_goal_image_model,
+            )
+        return self._goal_embeddings
+
     def has_goal_frame(self, batch: dict) -> bool:
-        """Whether the batch carries the goal frame this policy reads (its goal image or goal states)."""
+        """Whether the batch carries the goal frame this policy reads (its goal image, its embedding, or
+        goal states)."""
         if self.config.goal_image_encoder == "state":
             return any(goal_key(k) in batch for k in self.state_keys)
-        return GOAL_IMAGE in batch
+        return GOAL_IMAGE in batch or (self.goal_image_tower is not None and GOAL_IMAGE_EMBEDDING in batch)
 
     def goal_frame_input(self, batch: dict, augment: bool) -> Tensor:
-        """What MDTModel.image_goal_token takes: a frozen CLIP embedding, a raw image, or standardised goal states."""
+        """What MDTModel.image_goal_token takes: a frozen CLIP embedding (the cached one in training), a raw
+        image, or standardised goal states."""
         if self.config.goal_image_encoder == "state":
             parts = []
             for key in self.state_keys:
@@ -135,6 +168,8 @@ class GoalConditioning(nn.Module):
                 mean, std = getattr(self, f"goal_mean_{name}"), getattr(self, f"goal_std_{name}")
                 parts.append((batch[goal_key(key)] - mean) / std.clamp_min(1e-6))
             return torch.cat(parts, dim=-1)
+        if self.goal_image_tower is not None and GOAL_IMAGE_EMBEDDING in batch:
+            return batch[GOAL_IMAGE_EMBEDDING]
         goal = batch[GOAL_IMAGE]
         if self.goal_image_tower is not None:
             with torch.no_grad():

@@ -2,26 +2,23 @@
 
 LeRobot can only load future frames through `observation_delta_indices`, which are fixed offsets
 applied to every `observation.*` key, each costing a video decode. MDT's goal offset is random
-per sample, so `PlayGoals` instead keeps, next to the dataset, a per-frame table of what a goal
-encoder needs (the raw states, and the static camera's frames in a uint8 memmap decoded once),
-and samples goal frames by index inside `MDTPolicy.forward`.
+per sample, so `PlayGoals` instead samples goal frames by index inside `MDTPolicy.forward`: their raw
+states from a per-frame table, their static images decoded from the dataset's own videos on demand
+(goal images through a frozen tower read cached embeddings instead, `lerobot_mdt.goal_cache`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import logging
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
+from lerobot.datasets.video_utils import decode_video_frames
 from torch import Tensor
-from tqdm import tqdm
 
 GOAL_SAMPLINGS = ("geometric", "uniform", "key_states")
-CACHE_DIR = ".mdt_goal_cache"  # inside the dataset root; never part of a checkpoint
+VIDEO_TOLERANCE_S = 1e-4  # LeRobotDataset's default tolerance between a frame's timestamp and the video's
 KEY_STATE_STOP_SPEED = 1e-3  # m per frame (3 cm/s at 30 Hz): below it the tool counts as stopped (ours)
 TCP_XYZ = slice(0, 3)  # tool position in robot_obs / observation.state (docs/calvin.md)
 GRIPPER_ACTION = 14  # last gripper command in robot_obs (docs/calvin.md)
@@ -81,26 +78,16 @@ def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset:
     return first_key_from[target]
 
 
-def dataset_fingerprint(root: Path) -> str:
-    """Changes whenever the dataset's frames or episodes change (sizes and mtimes of its files)."""
-    digest = hashlib.sha256()
-    for path in sorted(
-        [*root.glob("data/**/*.parquet"), *root.glob("meta/episodes/**/*.parquet"), *root.glob("videos/**/*.mp4")]
-    ):
-        stat = path.stat()
-        digest.update(f"{path.relative_to(root)}:{stat.st_size}:{stat.st_mtime_ns}".encode())
-    return digest.hexdigest()[:16]
-
-
 class PlayGoals:
     """Per-frame goal inputs of a play dataset and the goal of each training sample.
 
     - states: the raw vectors of `state_keys` for every frame (read from the data parquet files);
-    - images: the static camera's frames, decoded once into `<root>/.mdt_goal_cache/` (rebuilt when
-      the dataset's fingerprint changes);
+    - images: camera `image_key`'s goal frames, decoded on demand from the dataset's own videos as
+      LeRobotDataset decodes them (no copy of the frames);
     - "key_states" sampling takes the next key state instead (`next_key_states`);
     - language samples take the end frame of their labelled window (a run of equal non-empty
-      `task` in the episode), unlabelled ones a sampled future frame, clipped at the episode end.
+      `task` in the episode, or the window end the batch gives), unlabelled ones a sampled future
+      frame, clipped at the episode end.
     """
 
     def __init__(
@@ -118,7 +105,13 @@ class PlayGoals:
         self.sampling, self.p = sampling, p
         self.min_window, self.max_window, self.action_offset = min_window, max_window, action_offset
         key_state_column = ["observation.state"] if sampling == "key_states" else []
-        columns = ["index", "episode_index", "task_index", *dict.fromkeys([*state_keys, *key_state_column])]
+        columns = [
+            "index",
+            "episode_index",
+            "task_index",
+            "timestamp",
+            *dict.fromkeys([*state_keys, *key_state_column]),
+        ]
         frames = pd.concat(
             [pd.read_parquet(path, columns=columns) for path in sorted(self.root.glob("data/**/*.parquet"))]
         ).sort_values("index")
@@ -137,7 +130,13 @@ class PlayGoals:
             self.key_state_goal = torch.from_numpy(next_key_states(robot_obs, ends, action_offset))
         self.window_end = torch.from_numpy(self._window_ends(frames, dataset_meta))
         self.image_key = image_key
-        self.images = self._image_cache(dataset_meta, image_key) if image_key else None
+        if image_key is not None:
+            self.frame_episode = frames["episode_index"].to_numpy()
+            self.timestamps = frames["timestamp"].to_numpy()
+            self.video_files = [
+                self.root / dataset_meta.get_video_file_path(ep, image_key) for ep in range(len(episodes))
+            ]
+            self.video_starts = np.asarray(episodes[f"videos/{image_key}/from_timestamp"], dtype=np.float64)
 
     @staticmethod
     def _window_ends(frames: pd.DataFrame, dataset_meta) -> np.ndarray:
@@ -155,41 +154,18 @@ class PlayGoals:
                 ends[i] = run_end
         return ends
 
-    def _image_cache(self, dataset_meta, key: str) -> np.ndarray:
-        cache = self.root / CACHE_DIR
-        fingerprint = dataset_fingerprint(self.root)
-        frames_path, manifest_path = cache / f"{key}.npy", cache / f"{key}.json"
-        if manifest_path.exists() and json.loads(manifest_path.read_text()).get("fingerprint") == fingerprint:
-            return np.load(frames_path, mmap_mode="r")
-        h, w, c = dataset_meta.features[key]["shape"]
-        cache.mkdir(exist_ok=True)
-        partial = cache / f"{key}.partial.npy"
-        out = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(self.num_frames, h, w, c))
-        self._decode_into(dataset_meta, key, out)
-        out.flush()
-        del out
-        partial.replace(frames_path)
-        manifest_path.write_text(json.dumps({"fingerprint": fingerprint, "frames": self.num_frames}))
-        return np.load(frames_path, mmap_mode="r")
+    def goal_index(
+        self,
+        index: Tensor,
+        has_language: Tensor,
+        generator: torch.Generator | None = None,
+        window_end: Tensor | None = None,
+    ) -> Tensor:
+        """The goal frame of each sample: its window's end when labelled, else a sampled future frame.
 
-    def _decode_into(self, dataset_meta, key: str, out: np.ndarray) -> None:
-        from torchcodec.decoders import VideoDecoder
-
-        episodes = dataset_meta.episodes
-        fps = dataset_meta.fps
-        decoders: dict[Path, VideoDecoder] = {}
-        for ep in tqdm(range(len(episodes)), desc=f"MDT goal cache: decoding {key}", unit="episode"):
-            row = episodes[ep]
-            path = self.root / dataset_meta.get_video_file_path(ep, key)
-            decoder = decoders.setdefault(path, VideoDecoder(str(path)))
-            first = round(row[f"videos/{key}/from_timestamp"] * fps)
-            n = row["dataset_to_index"] - row["dataset_from_index"]
-            frames = decoder.get_frames_in_range(first, first + n).data  # (n, C, H, W) uint8
-            out[row["dataset_from_index"] : row["dataset_to_index"]] = frames.permute(0, 2, 3, 1).numpy()
-            logging.debug("decoded episode %d of %s", ep, key)
-
-    def goal_index(self, index: Tensor, has_language: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """The goal frame of each sample: its window's end when labelled, else a sampled future frame."""
+        window_end (one per sample, -1 where none) overrides the run-of-task table for the labelled
+        samples that have one: where language windows overlap, a sample's own window is not its run.
+        """
         index = index.long().cpu()
         if self.key_state_goal is not None:
             goal = self.key_state_goal[index]
@@ -198,14 +174,32 @@ class PlayGoals:
                 len(index), self.sampling, self.p, self.min_window, self.max_window, self.action_offset, generator
             )
             goal = torch.minimum(index + offsets, self.episode_last[index])
-        window_end = self.window_end[index]
-        use_window = has_language.cpu() & (window_end >= 0)
-        return torch.where(use_window, window_end, goal)
+        ends = self.window_end[index]
+        if window_end is not None:
+            given = window_end.long().cpu()
+            ends = torch.where(given >= 0, given, ends)
+        use_window = has_language.cpu() & (ends >= 0)
+        return torch.where(use_window, ends, goal)
 
     def goals(self, goal_index: Tensor, device: torch.device) -> dict[str, Tensor]:
         """The goal inputs at these frames: raw states, and the static image as float [0, 1] (B, C, H, W)."""
         out = {key: self.states[key][goal_index].to(device) for key in self.states}
-        if self.images is not None:
-            frames = torch.from_numpy(np.ascontiguousarray(self.images[goal_index.numpy()]))
-            out[self.image_key] = frames.to(device).permute(0, 3, 1, 2).float().div_(255)
+        if self.image_key is not None:
+            out[self.image_key] = self.decode_frames(goal_index).to(device)
+        return out
+
+    def decode_frames(self, index: Tensor) -> Tensor:
+        """Camera `image_key`'s frames at these dataset indices, float [0, 1] (B, C, H, W): one batched
+        decode per video file, at the timestamps LeRobotDataset queries for them."""
+        index = index.long().cpu().numpy()
+        episodes = self.frame_episode[index]
+        timestamps = self.video_starts[episodes] + self.timestamps[index]
+        files = [self.video_files[ep] for ep in episodes]
+        out = None
+        for path in dict.fromkeys(files):
+            rows = [row for row, file in enumerate(files) if file == path]
+            frames = decode_video_frames(path, timestamps[rows].tolist(), VIDEO_TOLERANCE_S)
+            if out is None:
+                out = frames.new_empty((len(index), *frames.shape[1:]))
+            out[rows] = frames
         return out

@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import copy
 import logging
-from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from .batch_inputs import GOAL_ENV_STATE, GOAL_IMAGE, GOAL_STATE, TASK, same_goal
+from .acting import RolloutQueues
+from .batch_inputs import select_rows
 from .configuration_mdt import MDTConfig
 from .denoiser import EDMDenoiser
+from .edm import NoiseSampler
 from .ema import ema_decay, update_ema
 from .goal_conditioning import GoalConditioning
 from .model_mdt import MDTModel, count_parameters
@@ -140,8 +141,7 @@ class MDTPolicy(PreTrainedPolicy):
         ]
 
     def reset(self) -> None:
-        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
-        self._queued_goal: tuple[list[str] | None, list[Tensor]] | None = None
+        self._rollouts = RolloutQueues(self.config.n_action_steps)
 
     def update(self) -> None:
         """Called by lerobot-train after every optimiser step: move the EMA toward the weights."""
@@ -162,29 +162,30 @@ class MDTPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
-        """Replan every n_action_steps from a queue; a new goal (instruction, goal image or goal
-        state) drops the queued actions, as CALVIN resets the policy at every subtask."""
-        goal = (
-            list(batch[TASK]) if TASK in batch else None,
-            [batch[key] for key in (GOAL_IMAGE, GOAL_STATE, GOAL_ENV_STATE) if key in batch],
-        )
-        if not same_goal(goal, self._queued_goal):
-            self._action_queue.clear()
-            self._queued_goal = (goal[0], [tensor.clone() for tensor in goal[1]])  # kept past this batch
-        if not self._action_queue:
-            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
-            self._action_queue.extend(chunk.transpose(0, 1))
-        return self._action_queue.popleft().clone()
+        """The next action of every env in the batch, each env with its own queue, goal and noise
+        (`RolloutQueues`): an env replans every n_action_steps, and at once when its goal (instruction,
+        goal image or goal state) changes, as CALVIN resets the policy at every subtask."""
+        batch_size = next(v for v in batch.values() if isinstance(v, Tensor)).shape[0]
+        rows = self._rollouts.rows_to_plan(batch, batch_size)
+        if rows:
+            mask = torch.zeros(batch_size, dtype=torch.bool)
+            mask[rows] = True
+            sub_batch = select_rows(batch, mask) if len(rows) < batch_size else batch
+            device = next(v for v in sub_batch.values() if isinstance(v, Tensor)).device
+            chunk = self.predict_action_chunk(sub_batch, noise_sampler=self._rollouts.noise_sampler(rows, device))
+            self._rollouts.fill(rows, chunk[:, : self.config.n_action_steps])
+        return self._rollouts.pop()
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
-        """(B, chunk_size, action_dim). Noise-independent work (towers, observation and goal tokens,
-        and with AdaLN the whole encoder, the decoder's cross-attention keys and values and the
-        modulations of the schedule's sigmas) runs once per chunk, not once per denoising step."""
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise_sampler: NoiseSampler | None = None) -> Tensor:
+        """(B, chunk_size, action_dim), with the denoising noise from noise_sampler (else torch's generator).
+        Noise-independent work (towers, observation and goal tokens, and with AdaLN the whole encoder, the
+        decoder's cross-attention keys and values and the modulations of the schedule's sigmas) runs once
+        per chunk, not once per denoising step."""
         with attention_kernels(self.config.attention_backend):
-            return self._predict_action_chunk(batch)
+            return self._predict_action_chunk(batch, noise_sampler)
 
-    def _predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+    def _predict_action_chunk(self, batch: dict[str, Tensor], noise_sampler: NoiseSampler | None) -> Tensor:
         model = self.acting_model()
         obs_tokens = model.observation_tokens(*self.observations(batch, augment=False))
         goal_token = self.goals.goal_tokens(model, batch, obs_tokens.shape[0])
@@ -198,7 +199,7 @@ class MDTPolicy(PreTrainedPolicy):
             return model.denoiser_output(x_in, c_noise, sigma, context, cache)
 
         shape = (obs_tokens.shape[0], self.config.chunk_size, self.config.action_feature.shape[0])
-        return self.denoiser.sample(network, shape, sigmas)
+        return self.denoiser.sample(network, shape, sigmas, noise_sampler)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Score matching with each sample's goals, and their alignment (`MDTObjective`)."""

@@ -8,11 +8,13 @@ samples' goal-aware tokens under the two goals (docs/mdt.md).
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from lerobot.utils.constants import ACTION
 from torch import Tensor
 
-from .batch_inputs import GOAL_ENV_STATE, GOAL_IMAGE, GOAL_STATE, language_mask, select_rows
+from .batch_inputs import GOAL_ENV_STATE, GOAL_IMAGE, GOAL_STATE, GOAL_WINDOW_END, language_mask
 from .configuration_mdt import MDTConfig
 from .contrastive import symmetric_info_nce
 from .denoiser import EDMDenoiser
@@ -38,6 +40,7 @@ class MDTObjective:
         self.observations = observations
         self.goals = goals
         self.denoiser = denoiser
+        self.warned_share = False
 
     def __call__(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """The loss (a scalar, or per sample with reduction="none") and what it is made of."""
@@ -48,11 +51,22 @@ class MDTObjective:
         has_language = language_mask(batch, actions.shape[0], actions.device)
         if c.goal_modalities == "vision_only":
             has_language = torch.zeros_like(has_language)
-        if c.goal_modalities == "language_only":
-            if not has_language.any():
-                return actions.new_zeros((), requires_grad=True), {"loss_score_matching": 0.0, "language_fraction": 0.0}
-            batch, actions = select_rows(batch, has_language), actions[has_language]
-            has_language = has_language[has_language]
+        if c.goal_modalities == "language_only" and not has_language.all():
+            raise ValueError(
+                f"goal_modalities='language_only' trains on labelled samples only, but {int((~has_language).sum())} "
+                f"of the batch's {len(has_language)} samples have an empty 'task': train with `python -m "
+                "lerobot_mdt.train` (lerobot-train with MDT's batches, every sample a labelled one) or on a "
+                "dataset of labelled frames only"
+            )
+        if c.goal_modalities == "both" and "index" in batch and GOAL_WINDOW_END not in batch and not self.warned_share:
+            self.warned_share = True
+            logging.warning(
+                "MDT: this batch comes from LeRobot's own sampler, so %.1f%% of its samples carry language (the "
+                "dataset's label density), not language_batch_fraction=%s; `python -m lerobot_mdt.train` draws "
+                "MDT's batches",
+                100 * has_language.float().mean().item(),
+                c.language_batch_fraction,
+            )
         batch = self.goals.add_play_goals(batch, has_language)
         use_goal_frame = self.goals.has_goal_frame(batch) and c.goal_modalities != "language_only"
         if not use_goal_frame and not has_language.all():

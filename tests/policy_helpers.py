@@ -13,7 +13,7 @@ GRIPPER = "observation.images.gripper"
 TASKS = ["open the drawer", "", "press the button", ""]
 
 # Small random towers (no download) on the CPU, at the benchmark's tiny sizes.
-TINY = {**TINY_MDT, "clip_pretrained": None, "device": "cpu"}
+TINY = {**TINY_MDT, "clip_pretrained": "random", "voltron_path": "random", "device": "cpu"}
 
 
 def tiny_policy_args(preset: str) -> list[str]:
@@ -23,6 +23,8 @@ def tiny_policy_args(preset: str) -> list[str]:
         "--policy.type=mdt",
         f"--policy.preset={preset}",
         *(f"--policy.{name}={TINY[name]}" for name in sizes),
+        "--policy.clip_pretrained=random",
+        "--policy.voltron_path=random",
         "--policy.device=cpu",
     ]
 

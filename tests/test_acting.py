@@ -8,6 +8,8 @@ from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from policy_helpers import raw_batch, tiny_policy
 
+from lerobot_mdt.acting import RolloutQueues
+from lerobot_mdt.batch_inputs import select_rows
 from mdt_jobs.benchmark.measure import mdt_chunk_without_reuse
 
 
@@ -48,11 +50,12 @@ def test_the_binary_gripper_is_an_option_applied_to_unnormalised_actions(binary,
     policy, pre, post = tiny_policy("cpu", binary_gripper=binary)
     policy.eval()
     batch = pre(raw_batch(policy.config))
-    torch.manual_seed(0)
-    chunk = policy.predict_action_chunk(batch)
-    torch.manual_seed(0)
     policy.reset()
     action = policy.select_action(batch)
+    rollouts = RolloutQueues(policy.config.n_action_steps)  # the envs' own noise, as select_action draws it
+    chunk = policy.predict_action_chunk(
+        batch, noise_sampler=rollouts.noise_sampler(rollouts.rows_to_plan(batch, 4), "cpu")
+    )
     torch.testing.assert_close(action, chunk[:, 0])
     out = post(action)
     if binary:
@@ -76,7 +79,7 @@ def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
     policy.eval()
     calls = []
     original = policy.predict_action_chunk
-    policy.predict_action_chunk = lambda batch: calls.append(1) or original(batch)
+    policy.predict_action_chunk = lambda batch, **kw: calls.append(1) or original(batch, **kw)
     batch = pre(raw_batch(policy.config, tasks=["open the drawer"] * 4))
     for _ in range(7):
         policy.select_action(batch)
@@ -92,7 +95,9 @@ def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
         policy.eval()
         calls = []
         original = policy.predict_action_chunk
-        policy.predict_action_chunk = lambda batch, calls=calls, original=original: calls.append(1) or original(batch)
+        policy.predict_action_chunk = lambda batch, calls=calls, original=original, **kw: (
+            calls.append(1) or original(batch, **kw)
+        )
         batch = pre(raw_batch(policy.config, tasks=[""] * 4))
         policy.select_action(batch)
         policy.select_action(batch)
@@ -134,3 +139,60 @@ def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_toke
         policy.acting_model().encoder.register_forward_hook(lambda *_, calls=calls: calls.append(1))
         policy.predict_action_chunk(pre(raw_batch(policy.config)))
         assert len(calls) == expected, preset
+
+
+def test_each_env_keeps_its_own_queue_goal_and_noise_whatever_shares_its_batch():
+    """Four envs acting together act as each env alone (to float rounding: a batched matmul rounds
+    differently), and a new instruction in one env replans that env only."""
+    policy, pre, _ = tiny_policy("cpu", n_action_steps=5)
+    policy.eval()
+    tasks = ["open the drawer", "press the button", "close the drawer", "lift the red block"]
+    switched = [*tasks[:2], "turn on the led", tasks[3]]
+    before, after = (pre(raw_batch(policy.config, tasks=t)) for t in (tasks, switched))
+    planned_rows = []
+    original = policy.predict_action_chunk
+    policy.predict_action_chunk = lambda b, **kw: planned_rows.append(len(b["task"])) or original(b, **kw)
+
+    def act(rows: list[int]) -> torch.Tensor:
+        mask = torch.zeros(4, dtype=torch.bool)
+        mask[rows] = True
+        policy.reset()
+        return torch.stack(
+            [policy.select_action(select_rows(before if step < 7 else after, mask)) for step in range(12)], 1
+        )
+
+    together = act([0, 1, 2, 3])
+    # Steps 0 and 5 plan every env, step 7 env 2 alone (its new instruction), step 10 the other three.
+    assert planned_rows == [4, 4, 1, 3]
+    for row in range(4):
+        torch.testing.assert_close(act([row])[0], together[row], rtol=0, atol=1e-5)
+    assert not torch.allclose(together[0], together[1])  # each env its own noise
+
+
+@pytest.mark.slow
+def test_lerobot_eval_gives_each_chain_the_same_actions_and_result_at_batch_sizes_1_and_4(closing):
+    """CALVIN resets the policy of the one rollout whose subtask changed: a chain's rollout does not
+    depend on which chains share its batch. The same 8 chains, seed 1000, in envs of 1 and of 4."""
+    from lerobot.envs import make_env_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    from gym_calvin.env_config import CalvinEnvConfig
+    from gym_calvin.protocol.chains import LONG_HORIZON
+
+    policy, pre, post = tiny_policy("cpu")
+    policy.eval()
+    env_config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state")
+    env_pre, env_post = make_env_pre_post_processors(env_config, policy.config)
+    runs = {}
+    for batch_size in (1, 4):
+        vec = closing(env_config.create_envs(n_envs=batch_size)["calvin"][0])
+        info = eval_policy(vec, policy, env_pre, env_post, pre, post, n_episodes=8, return_episode_data=True, start_seed=1000)
+        episodes = info["episodes"]
+        actions = [episodes["action"][episodes["episode_index"] == e] for e in range(8)]
+        runs[batch_size] = ([ep["sum_reward"] for ep in info["per_episode"]], [ep["seed"] for ep in info["per_episode"]], actions)
+    (rewards_1, seeds_1, actions_1), (rewards_4, seeds_4, actions_4) = runs[1], runs[4]
+    assert seeds_1 == seeds_4 == list(range(1000, 1008))
+    assert rewards_1 == rewards_4
+    for chain, (a, b) in enumerate(zip(actions_1, actions_4, strict=True)):
+        assert a.shape == b.shape, chain
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-4, msg=f"chain {chain}")

@@ -3,6 +3,7 @@ job's and the ablations' settings and commands, and mdt_jobs.language_separabili
 sentences against our paraphrases, offline MiniLM)."""
 
 import json
+import sys
 
 import draccus
 import pytest
@@ -145,6 +146,21 @@ def test_the_train_commands_policy_settings_are_mdt_config_fields(tmp_path):
         assert (config.preset, config.goal_modalities, config.binary_gripper) == ("cpu", goals, True)
 
 
+def test_the_job_trains_with_mdts_trainer_unless_the_plain_lerobot_train_is_asked_for(tmp_path, capsys):
+    mdt = [sys.executable, "-m", "lerobot_mdt.train"]
+    for extra, entry, workers in (
+        ([], mdt, "0"),  # state-only frames in memory
+        (["--cameras"], mdt, "1"),  # LeRobot's reader
+        (["--loader", "lerobot", "--goal-modalities", "both"], [str(evaluation.BIN / "lerobot-train")], "1"),
+    ):
+        job = main.parse_args(["--output-dir", str(tmp_path), *extra])
+        command, _ = main.train_command(job, tmp_path / "data", tmp_path / "train", save_freq=100)
+        assert command[: len(entry)] == entry and f"--num_workers={workers}" in command
+    with pytest.raises(SystemExit):  # the plain trainer's batches hold unlabelled frames
+        main.parse_args(["--loader", "lerobot"])
+    assert "--loader lerobot runs the plain lerobot-train" in capsys.readouterr().err
+
+
 def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
     """lerobot-eval's eval_info.json shape: per task id, the episodes' summed rewards."""
     return {
@@ -221,7 +237,8 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
 
 
 def test_a_job_resumed_with_other_settings_trains_and_evaluates_anew(tmp_path):
-    """The training and evaluation directories carry every setting that changes what they hold."""
+    """The training and evaluation directories' names carry the main settings that change what they hold
+    (each stage's settings file the others: tests/test_job_resume.py)."""
     base = ["--output-dir", str(tmp_path)]
     paths = {
         main.JobPaths.of(main.parse_args(base + extra))

@@ -170,9 +170,15 @@ def initial_noise(n=20_000, seed=0):
     return SIGMA_MAX * torch.randn(n, 3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
 
 
+def seeded_noise(seed):
+    """A noise sampler drawing from its own seeded generator."""
+    generator = torch.Generator().manual_seed(seed)
+    return lambda x: torch.randn(x.shape, generator=generator, dtype=x.dtype)
+
+
 def run_sampler(name, x, n_steps):
     sigmas = edm.exponential_schedule(n_steps, 1e-3, SIGMA_MAX, dtype=torch.float64)
-    extra = {"generator": torch.Generator().manual_seed(1)} if name == "euler_ancestral" else {}
+    extra = {"noise_sampler": seeded_noise(1)} if name == "euler_ancestral" else {}
     return edm.get_sampler(name)(gaussian_denoiser, x, sigmas, **extra)
 
 
@@ -223,7 +229,7 @@ def test_ancestral_sampler_is_reproducible_and_seed_dependent():
     x, sigmas = initial_noise(n=64), edm.exponential_schedule(5, 0.01, SIGMA_MAX, dtype=torch.float64)
 
     def run(seed):
-        return edm.sample_euler_ancestral(gaussian_denoiser, x, sigmas, generator=torch.Generator().manual_seed(seed))
+        return edm.sample_euler_ancestral(gaussian_denoiser, x, sigmas, noise_sampler=seeded_noise(seed))
 
     assert torch.equal(run(0), run(0))
     assert not torch.allclose(run(0), run(1))

@@ -12,9 +12,12 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 import torch.nn.functional as F
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from policy_helpers import tiny_config
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
+from lerobot_mdt.batch_inputs import GOAL_WINDOW_END
 from lerobot_mdt.contrastive import symmetric_info_nce
+from lerobot_mdt.goal_conditioning import GoalConditioning
 from lerobot_mdt.goals import PlayGoals, goal_offsets
 
 
@@ -60,15 +63,35 @@ def test_goals_stay_in_their_episode_and_labelled_frames_take_their_window_end(t
     labelled = goals.goal_index(index, torch.ones_like(index, dtype=torch.bool))
     in_window = (index % 30) >= 18
     assert torch.all(labelled[in_window] == episode_of[in_window] * 30 + 29)
-    # The cached goal inputs are the dataset's own frames.
+    # The goal inputs are the dataset's own frames, decoded on demand from its videos (no copy).
     dataset = LeRobotDataset("local/synthetic_play", root=root)
-    batch = goals.goals(torch.tensor([5, 47]), torch.device("cpu"))
-    for row, frame in enumerate((5, 47)):
+    frames = (5, 47, 5, 119, 31)
+    batch = goals.goals(torch.tensor(frames), torch.device("cpu"))
+    for row, frame in enumerate(frames):
         item = dataset[frame]
         assert torch.equal(batch["observation.environment_state"][row], item["observation.environment_state"])
-        assert torch.allclose(batch["observation.images.static"][row], item["observation.images.static"], atol=1e-6)
-    cache_files = sorted(p.name for p in (root / ".mdt_goal_cache").iterdir())
-    assert cache_files == ["observation.images.static.json", "observation.images.static.npy"]
+        assert torch.equal(batch["observation.images.static"][row], item["observation.images.static"])
+    assert not (root / ".mdt_goal_cache").exists()
+
+
+def test_a_labelled_sample_takes_the_window_end_the_batch_gives(tmp_path):
+    root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=2, frames_per_episode=30, labelled_window=12)
+    meta = LeRobotDatasetMetadata("local/synthetic_play", root=root)
+    goals = PlayGoals(meta, state_keys=["observation.environment_state"], image_key=None)
+    index = torch.tensor([20, 21, 50, 3])
+    has_language = torch.tensor([True, True, True, False])
+    window_end = torch.tensor([24, -1, 55, 10])  # -1: no window of its own, the run of its task then
+    goal = goals.goal_index(index, has_language, window_end=window_end)
+    assert goal[:3].tolist() == [24, 29, 55]
+    assert 3 < goal[3] <= 29 and goal[3] != 10  # unlabelled: a sampled future frame, whatever is given
+    # The policy's goal conditioning passes on the window end that the labelled-frame sampler puts in the batch.
+    config = tiny_config("cpu", language_encoder="clip", clip_pretrained="random")
+    conditioning = GoalConditioning(config, None, meta.stats, meta)  # None: random towers
+    batch = {"index": index[:3], GOAL_WINDOW_END: window_end[:3]}
+    batch = conditioning.add_play_goals(batch, has_language[:3])
+    assert torch.equal(
+        batch["observation.goal.environment_state"], goals.states["observation.environment_state"][[24, 29, 55]]
+    )
 
 
 def test_symmetric_info_nce_equals_its_closed_form():

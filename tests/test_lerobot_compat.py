@@ -19,7 +19,7 @@ def test_lerobot_internals_keep_the_signatures_we_call():
     lazy = inspect.signature(LazyAsyncVectorEnv.__init__).parameters
     assert list(lazy)[:5] == ["self", "env_fns", "observation_space", "action_space", "metadata"]
     assert list(inspect.signature(freeze_after_episode_end).parameters) == ["env_fn"]
-    from lerobot.scripts import lerobot_train  # run_lerobot_train wraps this function
+    from lerobot.scripts import lerobot_train  # lerobot_mdt.train.run_lerobot_train wraps this function
 
     assert list(inspect.signature(lerobot_train.make_train_eval_datasets).parameters) == ["cfg"]
     assert callable(lerobot_train.main)

@@ -69,7 +69,7 @@ def test_multi_task_dit_trains_on_labelled_frames_and_is_evaluated_with_the_scen
     train = [
         sys.executable,
         "-m",
-        "lerobot_mdt.train_in_memory",
+        "lerobot_mdt.train",
         *ablations.peer_policy_args("cpu", text_tower),
         "--env.type=calvin",
         "--env.obs_type=state",

@@ -72,7 +72,8 @@ def test_trainable_parameters_match_the_paper_table_3(preset, paper_count):
         preset=preset,
         input_features=tiny_config("code_mdt").input_features,
         output_features=tiny_config().output_features,
-        clip_pretrained=None,
+        clip_pretrained="random",
+        voltron_path="random",
     )
     policy = MDTPolicy(config)
     trainable = policy.trainable_parameter_count()

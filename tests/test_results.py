@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -168,3 +170,15 @@ def test_cli_merges_shards_and_needs_a_seed_per_file(tmp_path, capsys):
     assert "| 4 | 75.0% |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main([str(p) for p in paths] + ["--seed", "1000"])
+
+
+def test_cli_ends_quietly_when_its_reader_stops_early(tmp_path):
+    """As under `| head`: the reader closes the pipe before the table is written."""
+    path = tmp_path / "eval_info.json"
+    path.write_text(json.dumps(tasks_info()))
+    command = [sys.executable, "-m", "gym_calvin.protocol.results", str(path)]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()  # the command is still starting up: it has not printed anything yet
+    stderr = process.stderr.read().decode()
+    assert process.wait(timeout=60) == 1
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr, stderr

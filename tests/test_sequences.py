@@ -31,12 +31,23 @@ from gym_calvin.protocol.scene_states import (
     calvin_state_rng,
     calvin_state_seed,
     fnv1_32,
+    grasped_block_pos,
     initial_scene_obs,
     symbolic_state,
 )
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.protocol.task_start_states import sample_task_initial_state
-from gym_calvin.sim.assets import DRAWER_UPPER, SCENES, SWITCH_UPPER, block_order, get_layout
+from gym_calvin.sim.assets import (
+    BLOCK_SIZES,
+    DESK_HALF_X,
+    DESK_HALF_Y,
+    DOOR_Y,
+    DRAWER_UPPER,
+    SCENES,
+    SWITCH_UPPER,
+    block_order,
+    get_layout,
+)
 from gym_calvin.sim.state import BLOCK_COLORS, DESK, DRAWER, ROBOT, SHELF, BlockState, SceneState
 
 # sha256 of CALVIN's 1000 chains (shared/calvin/eval_sequences.json, made by CALVIN's own generator)
@@ -250,6 +261,22 @@ def test_initial_scene_obs_places_stacks_drawer_and_grasped_blocks():
     held = {**base, "grasped": 1, "pink_block": "grasped", "red_block": "table", "blue_block": "slider_right"}
     assert grasped_block(held) == "pink"
     assert initial_scene_obs(held, "A", rng)[8] > 0.5  # pink is first in A, up at the tool
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_a_grasped_block_starts_over_the_desk_clear_of_the_drawer_cabinet_button_and_table_blocks(scene):
+    """Let go of where it starts, the block must complete neither place task nor stack_block."""
+    held = grasped_block_pos(scene)
+    reach = max(BLOCK_SIZES["big"]) / 2  # how far a block reaches from its centre along its long side
+    # Over the desk top (the open drawer sticks out in front of it) and in front of the cabinet.
+    assert abs(held[0]) < DESK_HALF_X - reach and -DESK_HALF_Y + reach < held[1] < DOOR_Y[0] - reach
+    layout = get_layout(scene)
+    for xy in (*block_slots(scene)["table"][:, :2], layout.button_xy):
+        assert np.linalg.norm(held[:2] - xy) > 2 * reach
+    state = {**initial_states()[0], "grasped": 1, "red_block": "table", "blue_block": "table", "pink_block": "grasped"}
+    obs = initial_scene_obs(state, scene, np.random.default_rng(0))
+    pink = block_order(scene).index("pink")
+    np.testing.assert_array_equal(obs[6 + 6 * pink : 9 + 6 * pink], held)
 
 
 def test_initial_scene_obs_rejects_bad_states():

@@ -27,6 +27,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -268,5 +270,16 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"plot written to {args.plot}")
 
 
+def run_cli() -> None:
+    """`main` for the command line: a reader that stops early (`| head`) ends the command quietly."""
+    try:
+        main()
+        sys.stdout.flush()  # the table is written here, inside the try, not at the interpreter's exit
+    except BrokenPipeError:
+        # Python flushes stdout once more at exit: point it at devnull so that flush cannot fail too.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(1)
+
+
 if __name__ == "__main__":
-    main()
+    run_cli()

@@ -33,9 +33,9 @@ D_CABINET_SLOTS = {
     "slider_left": (-2.40851662e-01, 9.24044687e-02, 4.60990009e-01),
     "slider_right": (7.03416330e-02, 9.24044687e-02, 4.60990009e-01),
 }
-# The robot's neutral tool-centre point and yaw (calvin utils.py robot_obs). A grasped block sits
-# there with the tool's yaw, so that the fingers close across its 4 cm side.
-NEUTRAL_TCP_POS = (0.02586889, -0.2313129, 0.5712808)
+# The height and yaw of the robot's neutral tool-centre point (calvin utils.py robot_obs). A grasped
+# block sits at that height with the tool's yaw, so that the fingers close across its 4 cm side.
+NEUTRAL_TCP_Z = 0.5712808
 NEUTRAL_TCP_YAW = 1.50013585
 
 
@@ -85,6 +85,19 @@ def block_slots(scene: str) -> dict[str, np.ndarray]:
     }
 
 
+def grasped_block_pos(scene: str) -> np.ndarray:
+    """Where a start state's grasped block is held (3,): over the desk top, halfway in x between the
+    two table slots and in the middle of the table's sampling surface in y, at the neutral tool height.
+
+    The neutral tool-centre point itself stands in front of the desk, above the open drawer: a block
+    held there would fall into the drawer when the hand opens. Dropped from here the block lands on
+    the desk, clear of the drawer, the cabinet and the blocks in the table slots (docs/calvin.md).
+    """
+    table_slots = block_slots(scene)["table"]
+    _, (y0, y1) = get_layout(scene).surfaces["table"]
+    return np.array([table_slots[:, 0].mean(), (y0 + y1) / 2, NEUTRAL_TCP_Z])
+
+
 def _check_placeable(state: SymbolicState) -> None:
     check_symbolic_values(state)
     places = [state[block] for block in BLOCK_KEYS]
@@ -124,7 +137,7 @@ def initial_scene_obs(
     every block gets a yaw uniform in
     [pi/2 - pi/8, pi/2 + pi/8]. Beyond CALVIN's 192 initial states: a "drawer" block lies in the
     middle of the drawer, a "stacked_top" block on its "stacked_bottom" block (which takes a table
-    slot), a "grasped" block at the neutral tool-centre point with the tool's yaw. With
+    slot), a "grasped" block at `grasped_block_pos(scene)` with the neutral tool's yaw. With
     `calvin_state_rng(initial_state)` the draws are CALVIN's own: the slot order, then the red, blue
     and pink yaws.
     """
@@ -150,7 +163,7 @@ def initial_scene_obs(
                 ]
             )
         elif place == "grasped":
-            positions[color], yaws[color] = np.array(NEUTRAL_TCP_POS), NEUTRAL_TCP_YAW
+            positions[color], yaws[color] = grasped_block_pos(scene), NEUTRAL_TCP_YAW
     for color in BLOCK_COLORS:
         if initial_state[f"{color}_block"] == "stacked_top":
             bottom = next(c for c in BLOCK_COLORS if initial_state[f"{c}_block"] == "stacked_bottom")

@@ -46,8 +46,9 @@ def sample_task_initial_state(task: str, rng: np.random.Generator) -> SymbolicSt
     Drawn uniformly from the states reachable from CALVIN's 192 initial states by at most two tasks
     (so a block can be in the drawer, in the gripper or on another block) whose blocks fit the
     physical slots of `initial_scene_obs`. For place_in_slider, place_in_drawer and stack_block one
-    block is "grasped": `grasped_block` names it, `initial_scene_obs` puts it at the neutral
-    tool-centre point, and the env must close the gripper on it before the subtask starts.
+    block is "grasped": `grasped_block` names it, `initial_scene_obs` puts it over the table
+    (`scene_states.grasped_block_pos`), where letting go of it completes none of the three, and the
+    env brings the hand there and closes the gripper on it before the subtask starts.
     """
     check_task_name(task)
     candidates = _task_start_states(task)

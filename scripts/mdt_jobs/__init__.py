@@ -6,4 +6,17 @@ curves), `eval_checkpoints`, `language_separability`, `calvin_parity` (against c
 `benchmark` (speed: the policies side by side, the env, data loading, a training step, a GPU check).
 Each job is a frozen settings dataclass filled by its command line (`mdt_jobs.cli`) and a `main`;
 the files in scripts/ are those command lines. The runtime packages never import this one.
+
+The jobs run CALVIN, so they need the optional env distribution; without it importing any of them
+fails here with the install command rather than deep inside a job.
 """
+
+try:
+    import gym_calvin  # noqa: F401
+except ModuleNotFoundError as error:
+    if error.name != "gym_calvin":
+        raise
+    raise ModuleNotFoundError(
+        "mdt_jobs runs CALVIN and needs the lerobot_env_calvin distribution: pip install 'lerobot_policy_mdt[calvin]'",
+        name="gym_calvin",
+    ) from error

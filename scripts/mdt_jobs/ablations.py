@@ -6,14 +6,15 @@ training time and evaluated alike (first 100 chains, 5 episodes of each task), o
 
 Each row is the main job (`mdt_jobs.main_job`) with the row's settings (`ROWS`: overrides of the
 main job's) in <output-dir>/<row>/ on one dataset generated once in <output-dir>/, so a finished row
-is skipped and an interrupted one continues where it stopped. Rows train for the same time, not the
+is skipped and an interrupted one continues where it stopped (each stage's settings recorded beside
+it, a resume with other settings an error: `mdt_jobs.stage_settings`). Rows train for the same time, not the
 same steps: a step with both goal passes costs about twice one with language goals only (RESULTS.md,
 "Goal modalities": 3,000 and 6,000 such steps took the same minutes side by side), so `--steps` is
 the language-only rows' count (the main job's) and the other rows get as many as fit in the same
 time (`--both-passes-step-cost`).
 
 The row `multi_task_dit` is LeRobot's own language-conditioned diffusion transformer, trained by the
-main job's trainer (`lerobot-train` with the frames in memory) on the same dataset's labelled frames
+main job's trainer (`lerobot_mdt.train`, the frames in memory) on the same dataset's labelled frames
 (`gym_calvin.data.labelled`, with the scene's state in `observation.state`, the only state it reads).
 Its config takes CLIP text towers only, loaded from the hub; offline it gets a randomly initialised
 frozen CLIP text tower with all-MiniLM-L6-v2's tokenizer (`random_clip_text_tower`), in
@@ -37,8 +38,9 @@ from gym_calvin.sim.action_modes import ACTION_MODES
 from lerobot_mdt.encoders import resolve_sentence_encoder
 from mdt_jobs import main_job
 from mdt_jobs.cli import option, parse
-from mdt_jobs.evaluation import evaluate, run
+from mdt_jobs.evaluation import evaluate
 from mdt_jobs.main_job import MainJob
+from mdt_jobs.stage_settings import input_settings, run_once
 
 # The default step costs, in language-only MDT steps, measured on the 2-core AMD EPYC (other machines:
 # --both-passes-step-cost / --peer-step-cost). RESULTS.md, "Goal modalities": at the same training time,
@@ -70,6 +72,7 @@ CLIP_STAND_IN = {
     "num_attention_heads": 4,
     "max_position_embeddings": 77,  # CLIP's context length
 }
+TEXT_TOWER_SEED = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,7 +162,7 @@ def peer_policy_args(device: str, text_tower: Path) -> list[str]:
     ]
 
 
-def random_clip_text_tower(path: Path, seed: int = 0) -> None:
+def random_clip_text_tower(path: Path, seed: int = TEXT_TOWER_SEED) -> None:
     """A randomly initialised CLIP text model (`CLIP_STAND_IN`) with all-MiniLM-L6-v2's WordPiece
     tokenizer, saved at `path` (a name with "clip" in it, which multi_task_dit requires), all or
     nothing. The tower pools at the tokenizer's [SEP], the end of every instruction."""
@@ -190,24 +193,24 @@ def labelled_dataset(ablations: Ablations, dataset: Path) -> Path:
 
 def run_peer_row(ablations: Ablations, dataset: Path) -> None:
     """Export the labelled frames, build the text tower, train multi_task_dit and evaluate it, each
-    step skipped when its output exists."""
+    step skipped when it finished with the same settings."""
     labelled = labelled_dataset(ablations, dataset)
-    if not labelled.exists():
-        export_labelled(dataset, labelled, f"local/{labelled.name}", joined_state=True)
+    run_once(
+        labelled,
+        {"source": input_settings(dataset), "joined_state": True},
+        lambda: export_labelled(dataset, labelled, f"local/{labelled.name}", joined_state=True),
+    )
     text_tower = ablations.output_dir / "random_clip_text"
-    if not text_tower.exists():
-        random_clip_text_tower(text_tower)
+    tower = {**CLIP_STAND_IN, "seed": TEXT_TOWER_SEED}
+    run_once(text_tower, tower, lambda: random_clip_text_tower(text_tower, TEXT_TOWER_SEED))
     job = peer_job(ablations, labelled)
     paths = main_job.JobPaths.of(job)
     job.output_dir.mkdir(parents=True, exist_ok=True)
     path = timings_file(job, "language")
     with main_job.stage(main_job.read_timings(path), path, "training"):
-        if not paths.checkpoint.exists():
-            policy = peer_policy_args(job.device, text_tower.absolute())
-            command, threads = main_job.train_command(
-                job, labelled, paths.train_dir, job.steps, policy_args=policy, env_args=["--env.joined_state=true"]
-            )
-            run(command, job.output_dir / f"{paths.train_dir.name}.log", threads=threads)
+        policy = peer_policy_args(job.device, text_tower.absolute())
+        env = ["--env.joined_state=true"]
+        main_job.train(job, labelled, paths.train_dir, job.steps, policy_args=policy, env_args=env)
     evaluate_row(job, goal_types=("language", "train_language"))
 
 
@@ -334,8 +337,7 @@ def run_job(ablations: Ablations) -> None:
         seed=0,
     )
     dataset = main_job.JobPaths.of(data_job).dataset  # named as the main job names its generated data
-    if not dataset.exists():
-        main_job.generate_play_data(data_job, dataset)
+    main_job.play_data_stage(data_job, dataset)
     for row in ablations.rows:
         if row == PEER_ROW:
             print(f"== {row}: LeRobot's multi_task_dit on the labelled frames", flush=True)

@@ -1,13 +1,15 @@
 """A learning curve: evaluate the saved checkpoints of a `lerobot-train` run on CALVIN.
 
-    .venv/bin/python scripts/eval_checkpoints.py outputs/main/train_cpu_15000_relative_language_only_attempt_windows \\
-        --chains 50 --task-episodes 1
+    .venv/bin/python scripts/eval_checkpoints.py \\
+        outputs/main/train_cpu_15000_relative_language_only_attempt_windows_math_attention --chains 50 --task-episodes 1
 
 Each checkpoint (`checkpoints/<step>/pretrained_model`) runs the first N chains and, with
---task-episodes, every one of the 34 tasks through `lerobot-eval` (each skipped when its
-`eval_info.json` exists); the script prints the average length, SR(1) and the single-task mean per
-training step, writes them to `<run>/learning_curve.json` and plots them to `<run>/learning_curve.png`,
-against training minutes where --train-minutes gives the run's training time (the main job does).
+--task-episodes, every one of the 34 tasks through `lerobot-eval` (each skipped when it finished with
+the same settings, recorded beside its folder; other settings than a finished one's stop the script
+with the differences: `mdt_jobs.stage_settings`); the script prints the average length, SR(1) and
+the single-task mean per training step, writes them to `<run>/learning_curve.json` and plots them
+to `<run>/learning_curve.png`, against training minutes where --train-minutes gives the run's
+training time (the main job does).
 The work is `mdt_jobs.evaluation`'s.
 """
 

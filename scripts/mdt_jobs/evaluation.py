@@ -1,10 +1,11 @@
 """CALVIN evaluation of LeRobot checkpoints through `lerobot-eval`, and learning curves over a run.
 
 `evaluate` runs one checkpoint on CALVIN's chains (task "long_horizon") or a single-task suite and
-returns lerobot-eval's eval_info (skipped when its `eval_info.json` exists, so an interrupted job
-continues); `learning_curve` does that for every saved checkpoint of a `lerobot-train` run
-(`checkpoints/<step>/pretrained_model`) and `plot_curve` draws average length and single-task
-success against training time. `scripts/eval_checkpoints.py` and `scripts/main.py` use them.
+returns lerobot-eval's eval_info (skipped when an evaluation with the same settings finished there, an
+error when one with other settings did: `mdt_jobs.stage_settings`); `learning_curve` does that for
+every saved checkpoint of a `lerobot-train` run (`checkpoints/<step>/pretrained_model`) and
+`plot_curve` draws average length and single-task success against training time.
+`scripts/eval_checkpoints.py` and `scripts/main.py` use them.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from pathlib import Path
 from gym_calvin.env_config import ALL_TASKS
 from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.results import DEFAULT_SEED, calvin_table, task_suite_table
+from gym_calvin.sim.calvin_checkout import resolve_checkout_path
+from mdt_jobs.stage_settings import command_settings, run_once
 
 BIN = Path(sys.executable).parent  # the environment's console scripts (lerobot-train, lerobot-eval)
 
@@ -87,9 +90,20 @@ def evaluate(
     settings: EvalSettings, checkpoint: Path, task: str, n_episodes: int, out: Path, goal_type: str = "language"
 ) -> dict:
     """lerobot-eval of `checkpoint` on `task` (long_horizon or a suite) for `n_episodes`, into `out`."""
-    if not (out / "eval_info.json").exists():
-        run(eval_command(settings, checkpoint, task, n_episodes, out, goal_type), out.parent / f"{out.name}.log")
+    command = eval_command(settings, checkpoint, task, n_episodes, out, goal_type)
+    run_once(out, evaluation_settings(command, checkpoint, out), lambda: run(command, out.parent / f"{out.name}.log"))
     return json.loads((out / "eval_info.json").read_text())
+
+
+def evaluation_settings(command: list[str], checkpoint: Path, out: Path) -> dict:
+    """What an evaluation's output depends on: its lerobot-eval flags, the checkpoint (relative to the
+    output's folder, so that a run's folder can move) and the calvin_env checkout its envs build from."""
+    checkout = resolve_checkout_path(None)  # lerobot-eval's workers inherit the job's $CALVIN_ENV_PATH
+    return {
+        **command_settings(command),
+        "checkpoint": os.path.relpath(Path(checkpoint).absolute(), out.absolute().parent),
+        "calvin_env": None if checkout is None else str(checkout),
+    }
 
 
 def checkpoints(run_dir: Path) -> list[tuple[int, Path]]:

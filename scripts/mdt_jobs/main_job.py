@@ -7,10 +7,11 @@
 In Python: `run_job(MainJob(steps=3000, chains=10))`; other jobs (`mdt_jobs.ablations`) derive theirs
 with `dataclasses.replace`.
 
-Steps (each skipped when its output exists, so an interrupted run continues):
+Steps (each skipped when it finished with the same settings, so an interrupted run continues; a
+resume with other settings stops and names them: `mdt_jobs.stage_settings`):
 1. generate a play dataset with the scripted agent (`gym_calvin.play.generate`);
-2. train with `lerobot-train --policy.type=mdt --env.type=calvin`, for state-only data through
-   `lerobot_mdt.train_in_memory` (the same trainer with the frames held in memory; `--loader`);
+2. train with `python -m lerobot_mdt.train --policy.type=mdt --env.type=calvin` (`lerobot-train` with
+   MDT's labelled-frame sampler, state-only frames held in memory), or the plain `lerobot-train` (`--loader`);
 3. evaluate the first N of CALVIN's 1000 chains and every one of the 34 tasks with `lerobot-eval`;
 4. evaluate intermediate checkpoints more briefly for a learning curve (`--curve-checkpoints`);
 5. print CALVIN's table (SR(1)..SR(5), average length), per-task success and where each minute went,
@@ -39,7 +40,7 @@ from gym_calvin.protocol.results import (
     task_suite_table,
 )
 from gym_calvin.sim.action_modes import ACTION_MODES
-from gym_calvin.sim.calvin_checkout import use_checkout_for_this_job
+from gym_calvin.sim.calvin_checkout import resolve_checkout_path, use_checkout_for_this_job
 from lerobot_mdt.configuration_mdt import ATTENTION_BACKENDS, GOAL_MODALITIES, MDTConfig
 from mdt_jobs.cli import option, parse
 from mdt_jobs.evaluation import (
@@ -53,9 +54,12 @@ from mdt_jobs.evaluation import (
     run,
 )
 from mdt_jobs.skills import format_skills, skill_rows, windows_per_task
+from mdt_jobs.stage_settings import command_settings, input_settings, run_once
 
 # MDTConfig fields the job's training command sets from its own flags.
 JOB_POLICY_FIELDS = ("preset", "device", "binary_gripper", "goal_modalities", "attention_backend")
+# MainJob fields the play data depend on (not --data-workers: the data are the same for any).
+PLAY_DATA_FIELDS = ("scene", "frames", "seed", "cameras", "action_mode", "language_windows")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,9 +129,10 @@ class MainJob:
     )
     loader: str = option(
         "auto",
-        "in_memory: state-only data held in memory in the training process (lerobot_mdt.train_in_memory), "
-        "two torch threads and no loader process; lerobot: lerobot-train's own reader with one loader process "
-        "beside one torch thread; auto: in_memory without cameras",
+        "in_memory: lerobot_mdt.train with state-only data held in memory in the training process, two torch "
+        "threads and no loader process; lerobot: the plain lerobot-train, which samples unlabelled frames too "
+        "(so --goal-modalities both only), its own reader with one loader process beside one torch thread; "
+        "auto: in_memory without cameras, else lerobot_mdt.train with LeRobot's reader",
         choices=("auto", "in_memory", "lerobot"),
     )
     data_workers: int = option(os.cpu_count() or 1, "processes generating play data")
@@ -142,6 +147,12 @@ class MainJob:
                 )
             if field in JOB_POLICY_FIELDS:
                 raise ValueError(f"--policy-arg {item!r}: the job sets {field} itself; use its own flag")
+        if self.loader == "lerobot" and self.goal_modalities == "language_only":
+            raise ValueError(
+                "--loader lerobot runs the plain lerobot-train, whose batches hold unlabelled frames, which "
+                "--goal-modalities language_only refuses: use --loader auto or in_memory (lerobot_mdt.train "
+                "samples the labelled frames), or --goal-modalities both"
+            )
         if self.dataset is not None and not (self.dataset / "meta" / "info.json").is_file():
             raise ValueError(f"--dataset {self.dataset} is not a LeRobotDataset (no meta/info.json)")
 
@@ -159,9 +170,9 @@ def parse_args(argv: list[str] | None = None) -> MainJob:
 
 @dataclasses.dataclass(frozen=True)
 class JobPaths:
-    """Where a job's stages write. The training directory's name carries the settings that change the
-    policy and the evaluations live inside it, named by what they ran, so a job resumed with other
-    settings trains and evaluates anew instead of reporting an earlier run."""
+    """Where a job's stages write. The training directory's name carries the main settings that change
+    the policy and the evaluations live inside it, named by what they ran, so that runs of those
+    settings sit side by side; each stage's settings file (`stage_settings`) catches the others."""
 
     dataset: Path
     train_dir: Path
@@ -196,6 +207,18 @@ class JobPaths:
     def checkpoint(self) -> Path:
         """The training's last checkpoint, what the evaluations run."""
         return self.train_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+def play_data_settings(job: MainJob) -> dict:
+    """What the job's play data depend on: `PLAY_DATA_FIELDS` and the calvin_env checkout."""
+    checkout = resolve_checkout_path(job.calvin_env)
+    settings = {name: getattr(job, name) for name in PLAY_DATA_FIELDS}
+    return {**settings, "calvin_env": None if checkout is None else str(checkout)}
+
+
+def play_data_stage(job: MainJob, dataset: Path) -> None:
+    """The job's play data at `dataset`, generated unless a finished run with the same settings made them."""
+    run_once(dataset, play_data_settings(job), lambda: generate_play_data(job, dataset))
 
 
 def generate_play_data(job: MainJob, dataset: Path) -> None:
@@ -241,8 +264,8 @@ def train_command(
     OMP_NUM_THREADS threads where the caller set it."""
     in_memory = job.loader == "in_memory" or (job.loader == "auto" and not job.cameras)
     if in_memory and job.cameras:
-        raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=lerobot")
-    entry = [sys.executable, "-m", "lerobot_mdt.train_in_memory"] if in_memory else [str(BIN / "lerobot-train")]
+        raise SystemExit("--loader=in_memory holds state-only data; with --cameras use --loader=auto")
+    entry = [str(BIN / "lerobot-train")] if job.loader == "lerobot" else [sys.executable, "-m", "lerobot_mdt.train"]
     command = [
         *entry,
         *(mdt_policy_args(job) if policy_args is None else policy_args),
@@ -264,6 +287,20 @@ def train_command(
     ]
     threads = int(os.environ.get("OMP_NUM_THREADS", os.cpu_count() or 1)) if in_memory else 1
     return command, threads
+
+
+def train(job: MainJob, dataset: Path, train_dir: Path, save_freq: int, **command_args) -> None:
+    """`train_command` (with `command_args`: policy_args, env_args) into `train_dir`, unless a finished run
+    with the same settings trained there: the trainer, the dataset's settings and every training flag
+    that changes the checkpoints."""
+    command, threads = train_command(job, dataset, train_dir, save_freq, **command_args)
+    settings = {
+        "trainer": "lerobot-train" if job.loader == "lerobot" else "lerobot_mdt.train",
+        "dataset": input_settings(dataset),
+        **command_settings(command),
+    }
+    log = train_dir.with_name(f"{train_dir.name}.log")
+    run_once(train_dir, settings, lambda: run(command, log, threads=threads))
 
 
 def eval_settings(job: MainJob) -> EvalSettings:
@@ -301,7 +338,7 @@ def format_timings(timings: dict) -> str:
 
 
 def run_job(job: MainJob) -> None:
-    """Every stage of the job, each skipped when its output exists."""
+    """Every stage of the job, each skipped when it finished with the same settings."""
     if job.calvin_env:
         use_checkout_for_this_job(job.calvin_env)  # data generation and lerobot-eval's workers inherit it
     out = job.output_dir
@@ -314,15 +351,13 @@ def run_job(job: MainJob) -> None:
     settings = eval_settings(job)
 
     with stage(timings, timings_path, "play data"):
-        if not dataset.exists():
-            generate_play_data(job, dataset)
+        if job.dataset is None:
+            play_data_stage(job, dataset)
 
     # Checkpoints at 1/(n+1), 2/(n+1), ... of the run for the learning curve, and the last one.
     save_freq = max(1, job.steps // (job.curve_checkpoints + 1))
     with stage(timings, timings_path, "training"):
-        if not checkpoint.exists():
-            command, threads = train_command(job, dataset, train_dir, save_freq)
-            run(command, out / f"{train_dir.name}.log", threads=threads)
+        train(job, dataset, train_dir, save_freq)
 
     with stage(timings, timings_path, f"evaluation: {job.chains} chains"):
         chains_info = evaluate(settings, checkpoint, LONG_HORIZON, job.chains, paths.chains)

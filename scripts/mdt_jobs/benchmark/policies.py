@@ -216,8 +216,8 @@ def build_mdt(preset: str, sizes: Sizes, device: torch.device, **overrides):
         input_features=inputs,
         output_features=outputs,
         device=device.type,
-        clip_pretrained=None,
-        voltron_path=None,
+        clip_pretrained="random",  # random frozen towers: the speed is the same, and nothing is downloaded
+        voltron_path="random",
         num_inference_steps=10,
     )
     kwargs.update(sizes.mdt_overrides)

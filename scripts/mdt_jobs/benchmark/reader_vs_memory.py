@@ -1,5 +1,5 @@
 """Batches per second of a state-only play dataset: LeRobot's reader against the same dataset held
-in memory (`lerobot_mdt.train_in_memory.InMemoryStateDataset`), in one process, as lerobot-train
+in memory (`lerobot_mdt.in_memory.InMemoryStateDataset`), in one process, as lerobot-train
 loads them (shuffled batches, MDT's 10-action chunk, `--num_workers=0`).
 
     .venv/bin/python scripts/benchmark_loader.py outputs/main/play_D_150000_relative --batches 40
@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-from lerobot_mdt.train_in_memory import InMemoryStateDataset
+from lerobot_mdt.in_memory import InMemoryStateDataset
 
 CHUNK_SIZE = 10  # MDT's action chunk (docs/mdt.md)
 

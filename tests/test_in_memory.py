@@ -1,5 +1,6 @@
-"""`lerobot_mdt.train_in_memory`: a camera-free dataset held in memory serves exactly LeRobot's
-items, and training through it is `lerobot-train` with the same results."""
+"""`lerobot_mdt.in_memory`: a camera-free dataset held in memory serves exactly LeRobot's items, and
+`python -m lerobot_mdt.train` on it (at the dataset's own language share) is `lerobot-train` with the
+same results."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from policy_helpers import tiny_policy_args
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
-from lerobot_mdt.train_in_memory import InMemoryStateDataset
+from lerobot_mdt.in_memory import InMemoryStateDataset
 
 CHUNK = [k / 30 for k in range(10)]  # the action chunk's delta timestamps at 30 fps
 
@@ -65,10 +66,11 @@ def logged_losses(log: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_training_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
+def test_mdt_train_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
     root = write_synthetic_play_dataset(tmp_path / "play", num_episodes=4, frames_per_episode=30, cameras=False)
     args = [
         *tiny_policy_args("cpu"),
+        "--policy.goal_modalities=vision_only",  # the dataset's own frames: no language share to draw
         "--dataset.repo_id=local/synthetic_play",
         f"--dataset.root={root}",
         "--steps=4",
@@ -82,7 +84,7 @@ def test_training_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
     logs = {}
     for name, entry in (
         ("lerobot", [str(Path(sys.executable).with_name("lerobot-train"))]),
-        ("in_memory", [sys.executable, "-m", "lerobot_mdt.train_in_memory"]),
+        ("in_memory", [sys.executable, "-m", "lerobot_mdt.train"]),
     ):
         out = subprocess.run(
             [*entry, *args, f"--output_dir={tmp_path / name}"], capture_output=True, text=True, timeout=600

@@ -1,8 +1,6 @@
-"""`lerobot-train` with a state-only dataset held in memory: the same command-line arguments, loop,
-checkpoints and logs, but frames come from NumPy arrays in the training process instead of
-LeRobot's per-frame dataset reader.
-
-    python -m lerobot_mdt.train_in_memory --policy.type=mdt --policy.preset=cpu --num_workers=0 ...
+"""A state-only LeRobot dataset held in memory: frames come from NumPy arrays in the training process
+instead of LeRobot's per-frame dataset reader (`python -m lerobot_mdt.train` does this for every
+camera-free dataset).
 
 Why: a state-only frame is a few hundred bytes, yet LeRobot's reader spends about as long
 assembling a batch (an Arrow row per frame plus one per delta index) as a small model spends
@@ -18,8 +16,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch.utils.data import Dataset
-
-from gym_calvin.lerobot_compat import run_lerobot_train
 
 
 class InMemoryStateDataset(Dataset):
@@ -79,16 +75,3 @@ class InMemoryStateDataset(Dataset):
             item[f"{key}_is_pad"] = torch.from_numpy((wanted < start) | (wanted >= end))
         item["task"] = self.tasks[int(self.columns["task_index"][row])]
         return item
-
-
-def in_memory(datasets: tuple) -> tuple:
-    """`make_train_eval_datasets`'s (train, eval) pair with each camera-free dataset held in memory."""
-    return tuple(None if d is None else InMemoryStateDataset(d) for d in datasets)
-
-
-def main() -> None:
-    run_lerobot_train(in_memory)
-
-
-if __name__ == "__main__":
-    main()

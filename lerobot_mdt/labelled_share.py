@@ -1,0 +1,114 @@
+"""Training frames with MDT's share of language goals, for LeRobot's own sampler and loop.
+
+In play data only a small share of the frames carries an instruction (CALVIN: about one language
+window per 100 frames). MDT's code trains every step on a language half and an image-goal half of the
+batch (docs/mdt.md, "Goals from play"); drawing frames uniformly would instead give the language pass a
+handful of samples per batch, a number that changes from step to step. `LabelledShareDataset` keeps
+the dataset's length and frame positions, so that `lerobot-train`'s `EpisodeAwareSampler`, resume and
+multi-process sharding work unchanged, and turns a fixed share of those positions into language slots:
+a language slot serves a labelled sample drawn uniformly (the frame, one of its windows' sentences and
+that window's last frame, the sample's goal frame), every other position serves its own frame with an
+empty `task`, for the goal-frame pass. Overlapping windows are separate samples: the same frame under
+two sentences is two samples.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.utils.data import Dataset
+
+from .batch_inputs import GOAL_WINDOW_END, TASK
+
+# Every window of a play dataset, global frame indices, end inclusive (the gym_calvin play-data schema:
+# written by its generator and by the CALVIN converter, which keeps CALVIN's overlapping windows).
+LANGUAGE_ANNOTATIONS = Path("meta") / "language_annotations.parquet"
+# Language slots are the positions i with frac(i * GOLDEN) < share: spread evenly over the index
+# range, so that every stretch of frames (and so every shuffled batch) holds close to the share.
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def labelled_windows(root: Path) -> pd.DataFrame:
+    """(start_index, end_index, sentence) of every labelled window: the annotation file's when the
+    dataset has one, else the runs of one non-empty `task` within an episode."""
+    path = root / LANGUAGE_ANNOTATIONS
+    if path.is_file():
+        windows = pd.read_parquet(path, columns=["start_index", "end_index", "sentence"])
+        return windows[windows["sentence"].str.strip() != ""].reset_index(drop=True)
+    frames = pd.concat(
+        [
+            pd.read_parquet(p, columns=["index", "episode_index", "task_index"])
+            for p in sorted(root.glob("data/**/*.parquet"))
+        ]
+    ).sort_values("index")
+    tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
+    sentence_of = {int(i): str(name) for name, i in zip(tasks.index, tasks["task_index"], strict=True)}
+    task, episode, index = (frames[c].to_numpy() for c in ("task_index", "episode_index", "index"))
+    starts = np.flatnonzero(np.r_[True, (task[1:] != task[:-1]) | (episode[1:] != episode[:-1])])
+    ends = np.r_[starts[1:], len(task)] - 1
+    sentences = [sentence_of[int(task[s])] for s in starts]
+    windows = pd.DataFrame({"start_index": index[starts], "end_index": index[ends], "sentence": sentences})
+    return windows[windows["sentence"].str.strip() != ""].reset_index(drop=True)
+
+
+class LabelledShareDataset(Dataset):
+    """A LeRobot dataset whose positions serve language samples at `language_share` (1.0: every
+    position, for language_only training) and their own frames, unlabelled, elsewhere.
+
+    Each item is the wrapped dataset's item of that frame, with `task` set to the sample's sentence
+    (or "") and `GOAL_WINDOW_END` to its window's last frame (or -1). Everything else (`meta`,
+    `episodes`, `num_frames`, ...) is the wrapped dataset's."""
+
+    def __init__(self, dataset, language_share: float):
+        if not 0 < language_share <= 1:
+            raise ValueError(f"language_share must be in (0, 1], got {language_share}")
+        self.dataset = dataset
+        self.language_share = language_share
+        windows = labelled_windows(Path(dataset.meta.root))
+        lengths = (windows["end_index"] - windows["start_index"] + 1).to_numpy()
+        if not len(windows) or lengths.min() < 1:
+            raise ValueError(
+                f"{dataset.meta.root} has no labelled frames (every `task` is empty), so there is nothing to "
+                "train language goals on: label some windows, or train with --policy.goal_modalities=vision_only"
+            )
+        self.num_windows = len(windows)
+        self.sample_frame = np.concatenate(
+            [np.arange(s, e + 1) for s, e in zip(windows["start_index"], windows["end_index"], strict=True)]
+        )
+        self.sample_window = np.repeat(np.arange(len(windows)), lengths)
+        self.window_end = windows["end_index"].to_numpy()
+        self.window_sentence = windows["sentence"].tolist()
+        self.row_of = getattr(dataset, "absolute_to_relative_idx", None)
+
+    @property
+    def num_samples(self) -> int:
+        """Labelled samples: one per frame and window covering it."""
+        return len(self.sample_frame)
+
+    def is_language_slot(self, position: int) -> bool:
+        return self.language_share >= 1 or (position * GOLDEN) % 1.0 < self.language_share
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getattr__(self, name: str):
+        if name == "dataset":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+    def __getitem__(self, position: int) -> dict:
+        if not self.is_language_slot(position):
+            item = dict(self.dataset[position])
+            item[TASK], item[GOAL_WINDOW_END] = "", torch.tensor(-1)
+            return item
+        # Drawn with torch's generator: the training seed in the main process, and in each loader
+        # worker the seed PyTorch gives it.
+        sample = int(torch.randint(self.num_samples, ()))
+        frame, window = int(self.sample_frame[sample]), int(self.sample_window[sample])
+        item = dict(self.dataset[frame if self.row_of is None else self.row_of[frame]])
+        item[TASK] = self.window_sentence[window]
+        item[GOAL_WINDOW_END] = torch.tensor(int(self.window_end[window]))
+        return item

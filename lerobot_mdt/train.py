@@ -1,0 +1,56 @@
+"""`lerobot-train` with MDT's training batches: the same command line, loop, checkpoints and logs.
+
+    python -m lerobot_mdt.train --policy.type=mdt --dataset.repo_id=... --batch_size=128 ...
+    accelerate launch --multi_gpu --num_processes=8 -m lerobot_mdt.train ...
+
+What changes is which frames a batch holds (`LabelledShareDataset`): with `goal_modalities=
+language_only` every sample is a labelled one, with `both` a `language_batch_fraction` share of each
+batch is, whatever the dataset's label density; `vision_only` and other policies take the dataset as
+it is. A camera-free dataset is also held in memory (`InMemoryStateDataset`), so that both cores of a
+small machine train instead of one training beside a loader process.
+"""
+
+from __future__ import annotations
+
+from lerobot.scripts import lerobot_train
+
+from .configuration_mdt import MDTConfig
+from .in_memory import InMemoryStateDataset
+from .labelled_share import LabelledShareDataset
+
+
+def language_share(policy_config) -> float | None:
+    """The share of language samples per batch this policy trains on (None: the dataset's own)."""
+    if not isinstance(policy_config, MDTConfig) or policy_config.goal_modalities == "vision_only":
+        return None
+    return 1.0 if policy_config.goal_modalities == "language_only" else policy_config.language_batch_fraction
+
+
+def mdt_training_dataset(dataset, policy_config):
+    """The training dataset as MDT draws it: in memory when camera-free, at the policy's language share."""
+    if dataset.meta.camera_keys == []:
+        dataset = InMemoryStateDataset(dataset)
+    share = language_share(policy_config)
+    return dataset if share is None else LabelledShareDataset(dataset, share)
+
+
+def run_lerobot_train(wrap) -> None:
+    """`lerobot-train` itself, with the training dataset it makes passed through wrap(dataset, policy config)
+    (`make_train_eval_datasets` is where LeRobot 0.6 makes it; tests/test_lerobot_compat.py checks it)."""
+    make_datasets = lerobot_train.make_train_eval_datasets
+
+    def make_wrapped(cfg):
+        train, evaluation = make_datasets(cfg)
+        held = None if evaluation is None or evaluation.meta.camera_keys else InMemoryStateDataset(evaluation)
+        return wrap(train, cfg.policy), held or evaluation
+
+    lerobot_train.make_train_eval_datasets = make_wrapped
+    lerobot_train.main()
+
+
+def main() -> None:
+    run_lerobot_train(mdt_training_dataset)
+
+
+if __name__ == "__main__":
+    main()
