@@ -164,9 +164,10 @@ class CalvinEnvConfig(EnvConfig):
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """{"calvin": {0: chains}} for long_horizon, else {"calvin_tasks": {TASK_NAMES index: task}}.
 
-        Sub-envs freeze once their episode ends (LeRobot's `FreezeAfterEpisodeEnd`), so a batch
-        does not simulate, render goals or autoreset for episodes the rollout has finished with.
-        Async envs start their workers when first used, one task at a time.
+        In the synchronous envs (`use_async_envs=False`, or one env) each sub-env freezes once its
+        episode ends (LeRobot's `FreezeAfterEpisodeEnd`), so a batch does not simulate, render goals or
+        autoreset for episodes the rollout has finished with. Async envs do not freeze; they start their
+        workers when first used, one task at a time.
         """
         if n_envs < 1:
             raise ValueError(f"n_envs must be at least 1, got {n_envs}")

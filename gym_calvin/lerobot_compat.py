@@ -1,8 +1,9 @@
-"""The LeRobot internals gym_calvin leans on, in one place, and config errors that reach the CLI.
+"""The private LeRobot helpers gym_calvin's env config uses, in one place, and config errors that reach the CLI.
 
 `_LazyAsyncVectorEnv` and `freeze_after_episode_end` are private helpers of `lerobot.envs.utils`
 (LeRobot 0.6) that its own multi-task envs use; `tests/test_lerobot_compat.py` fails loudly when
-LeRobot renames or reshapes them.
+LeRobot renames or reshapes them. LeRobot's public API (datasets, configs, constants) is imported
+where it is used.
 
 draccus, which builds `--policy.*` and `--env.*` configs for LeRobot's CLIs, replaces a ValueError or
 TypeError raised while it instantiates a config by "Couldn't instantiate class X using the given

@@ -4,8 +4,8 @@
 the one rollout whose subtask changed, so each env here keeps its own queue of planned actions and its
 own goal: a new instruction (or goal image / goal state) in one env replans that env alone. Each env
 also draws its denoising noise from its own generator, seeded from the global seed and the env's first
-observation after a reset, so that a chain's actions do not depend on which other chains share its
-batch, nor on the batch size (docs/mdt.md, "Acting").
+observation after a reset, and plans alone, so that a chain's actions do not depend on which other
+chains share its batch, nor on the batch size (docs/mdt.md, "Acting").
 """
 
 from __future__ import annotations

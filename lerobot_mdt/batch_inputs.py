@@ -15,6 +15,8 @@ GOAL_PREFIX = "observation.goal."  # observation.* keys pass LeRobot's processor
 GOAL_IMAGE = "observation.images.goal"
 GOAL_STATE = GOAL_PREFIX + "state"
 GOAL_ENV_STATE = GOAL_PREFIX + "environment_state"
+# The frozen image tower's embedding of a training sample's goal frame (B, embed_dim), looked up in the cache.
+GOAL_IMAGE_EMBEDDING = GOAL_PREFIX + "image_embedding"
 TASK = "task"
 # The last frame of a labelled training sample's window (its goal frame; -1: none), set by
 # `LabelledShareDataset`: with overlapping windows a frame's own `task` run need not be the sample's.

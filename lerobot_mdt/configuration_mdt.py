@@ -106,8 +106,9 @@ class MDTConfig(PreTrainedConfig):
     # Which observation features feed the encoder. None: every camera in the dataset. State
     # tokens are used by the state-based presets (vision_encoder="none").
     camera_keys: list[str] | None = None
-    use_state: bool | None = None  # None: True iff vision_encoder == "none"
-    use_env_state: bool | None = None  # None: True iff vision_encoder == "none"
+    # None: True iff vision_encoder == "none" and the dataset has the feature (set by validate_features).
+    use_state: bool | None = None
+    use_env_state: bool | None = None
 
     # Transformer (preset-controlled: None takes the preset's value).
     hidden_dim: int | None = None
@@ -251,10 +252,6 @@ class MDTConfig(PreTrainedConfig):
         for name, value in PRESETS[self.preset].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
-        if self.use_state is None:
-            self.use_state = self.vision_encoder == "none"
-        if self.use_env_state is None:
-            self.use_env_state = self.vision_encoder == "none"
 
     def _validate(self) -> None:
         choices = {
@@ -396,6 +393,10 @@ class MDTConfig(PreTrainedConfig):
                 f"vision_encoder={self.vision_encoder!r} needs at least one camera feature "
                 "(observation.images.*); none is in the input features"
             )
+        if self.use_state is None:
+            self.use_state = self.vision_encoder == "none" and self.robot_state_feature is not None
+        if self.use_env_state is None:
+            self.use_env_state = self.vision_encoder == "none" and self.env_state_feature is not None
         if self.use_state and self.robot_state_feature is None:
             raise ValueError("use_state=True but there is no 'observation.state' input feature")
         if self.use_env_state and self.env_state_feature is None:

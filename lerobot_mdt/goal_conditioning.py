@@ -20,7 +20,7 @@ from torch import Tensor, nn
 from .batch_inputs import (
     GOAL_ENV_STATE,
     GOAL_IMAGE,
-    GOAL_PREFIX,
+    GOAL_IMAGE_EMBEDDING,
     GOAL_STATE,
     GOAL_WINDOW_END,
     TASK,
@@ -35,9 +35,6 @@ from .encoders import ClipImageTower, ClipTextTower, SentenceTower
 from .goal_cache import GoalEmbeddingCache
 from .goals import PlayGoals
 from .model_mdt import MDTModel
-
-# The frozen image tower's embedding of a training sample's goal frame (B, embed_dim), looked up in the cache.
-GOAL_IMAGE_EMBEDDING = GOAL_PREFIX + "image_embedding"
 
 
 class GoalConditioning(nn.Module):

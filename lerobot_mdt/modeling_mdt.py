@@ -164,16 +164,17 @@ class MDTPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
         """The next action of every env in the batch, each env with its own queue, goal and noise
         (`RolloutQueues`): an env replans every n_action_steps, and at once when its goal (instruction,
-        goal image or goal state) changes, as CALVIN resets the policy at every subtask."""
-        batch_size = next(v for v in batch.values() if isinstance(v, Tensor)).shape[0]
-        rows = self._rollouts.rows_to_plan(batch, batch_size)
-        if rows:
-            mask = torch.zeros(batch_size, dtype=torch.bool)
-            mask[rows] = True
-            sub_batch = select_rows(batch, mask) if len(rows) < batch_size else batch
-            device = next(v for v in sub_batch.values() if isinstance(v, Tensor)).device
-            chunk = self.predict_action_chunk(sub_batch, noise_sampler=self._rollouts.noise_sampler(rows, device))
-            self._rollouts.fill(rows, chunk[:, : self.config.n_action_steps])
+        goal image or goal state) changes, as CALVIN resets the policy at every subtask. Each env plans
+        alone: a batched matmul rounds differently from a batch of one, and in closed loop that
+        rounding grows, so planning together would make a chain's rollout depend on its batch."""
+        tensors = [v for v in batch.values() if isinstance(v, Tensor)]
+        batch_size, device = tensors[0].shape[0], tensors[0].device
+        for row in self._rollouts.rows_to_plan(batch, batch_size):
+            mask = torch.zeros(batch_size, dtype=torch.bool, device=device)
+            mask[row] = True
+            env_batch = select_rows(batch, mask) if batch_size > 1 else batch
+            chunk = self.predict_action_chunk(env_batch, noise_sampler=self._rollouts.noise_sampler([row], device))
+            self._rollouts.fill([row], chunk[:, : self.config.n_action_steps])
         return self._rollouts.pop()
 
     @torch.no_grad()

@@ -86,15 +86,15 @@ print(f"{EPISODES} episodes of {FRAMES} frames at {sys.argv[1]}")
 EOF
 
 step "stock lerobot-train: MDT's cpu preset on the arm's state, no env"
-# The cpu preset reads observation.environment_state too (CALVIN's scene); this arm has none.
-"$venv/lerobot-train" --policy.type=mdt --policy.preset=cpu --policy.use_env_state=false --policy.device=cpu \
+# The cpu preset tokenises the state features the dataset has: here observation.state alone.
+"$venv/lerobot-train" --policy.type=mdt --policy.preset=cpu --policy.device=cpu \
   --policy.push_to_hub=false --dataset.repo_id=local/arm --dataset.root="$work/arm" --steps=20 --batch_size=8 \
   --num_workers=0 --save_checkpoint=true --save_freq=20 --log_freq=10 --wandb.enable=false \
   --output_dir="$work/train" --job_name=mdt_arm >"$work/train.log" 2>&1 || {
   tail -n 40 "$work/train.log"
   exit 1
 }
-grep -E "step:" "$work/train.log" | tail -n 2 || true
+grep -oE "step:[0-9]+ .* loss:[0-9.]+" "$work/train.log" | tail -n 2 || true
 
 step "the checkpoint loads with MDTPolicy.from_pretrained and acts on a frame of the arm"
 "$venv/python" - "$work/train/checkpoints/last/pretrained_model" "$work/arm" <<'EOF'

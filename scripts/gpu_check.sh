@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The prepared GPU check: MDT training and chunk latency on CUDA, then 20 of CALVIN's chains
-# with both cameras rendered by EGL. About 8 minutes on one H100; results under outputs/gpu_check/.
+# with both cameras rendered by EGL; results under outputs/gpu_check/.
 # Run from the repository root on a machine set up with scripts/setup.sh (or its .venv carried over).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -83,9 +83,9 @@ def test_select_action_replans_every_n_action_steps_and_on_a_new_instruction():
     batch = pre(raw_batch(policy.config, tasks=["open the drawer"] * 4))
     for _ in range(7):
         policy.select_action(batch)
-    assert len(calls) == 2  # steps 0 and 5
+    assert len(calls) == 8  # steps 0 and 5, each of the 4 envs planning alone
     policy.select_action(pre(raw_batch(policy.config, tasks=["close the drawer"] * 4)))
-    assert len(calls) == 3
+    assert len(calls) == 12
 
 
 def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
@@ -101,10 +101,10 @@ def test_a_new_goal_image_or_goal_state_drops_the_queued_actions():
         batch = pre(raw_batch(policy.config, tasks=[""] * 4))
         policy.select_action(batch)
         policy.select_action(batch)
-        assert len(calls) == 1, preset
+        assert len(calls) == 4, preset  # each of the 4 envs planned once
         batch[goal] = batch[goal] + 0.5
         policy.select_action(batch)
-        assert len(calls) == 2, preset
+        assert len(calls) == 8, preset
 
 
 def test_karras_rho_shapes_the_sampling_schedule():
@@ -142,8 +142,8 @@ def test_encoder_runs_once_per_chunk_with_adaln_and_per_step_with_the_sigma_toke
 
 
 def test_each_env_keeps_its_own_queue_goal_and_noise_whatever_shares_its_batch():
-    """Four envs acting together act as each env alone (to float rounding: a batched matmul rounds
-    differently), and a new instruction in one env replans that env only."""
+    """Four envs acting together act as each env alone, bit for bit, and a new instruction in one env
+    replans that env only."""
     policy, pre, _ = tiny_policy("cpu", n_action_steps=5)
     policy.eval()
     tasks = ["open the drawer", "press the button", "close the drawer", "lift the red block"]
@@ -162,10 +162,12 @@ def test_each_env_keeps_its_own_queue_goal_and_noise_whatever_shares_its_batch()
         )
 
     together = act([0, 1, 2, 3])
-    # Steps 0 and 5 plan every env, step 7 env 2 alone (its new instruction), step 10 the other three.
-    assert planned_rows == [4, 4, 1, 3]
+    # Each env plans alone: steps 0 and 5 every env, step 7 env 2 (its new instruction), step 10 the other three.
+    assert planned_rows == [1] * 4 + [1] * 4 + [1] + [1] * 3
+    planned_rows.clear()
     for row in range(4):
-        torch.testing.assert_close(act([row])[0], together[row], rtol=0, atol=1e-5)
+        assert torch.equal(act([row])[0], together[row])
+    assert len(planned_rows) == 12
     assert not torch.allclose(together[0], together[1])  # each env its own noise
 
 
@@ -186,13 +188,14 @@ def test_lerobot_eval_gives_each_chain_the_same_actions_and_result_at_batch_size
     runs = {}
     for batch_size in (1, 4):
         vec = closing(env_config.create_envs(n_envs=batch_size)["calvin"][0])
-        info = eval_policy(vec, policy, env_pre, env_post, pre, post, n_episodes=8, return_episode_data=True, start_seed=1000)
-        episodes = info["episodes"]
+        info = eval_policy(
+            vec, policy, env_pre, env_post, pre, post, n_episodes=8, return_episode_data=True, start_seed=1000
+        )
+        episodes, per_episode = info["episodes"], info["per_episode"]
         actions = [episodes["action"][episodes["episode_index"] == e] for e in range(8)]
-        runs[batch_size] = ([ep["sum_reward"] for ep in info["per_episode"]], [ep["seed"] for ep in info["per_episode"]], actions)
+        runs[batch_size] = ([e["sum_reward"] for e in per_episode], [e["seed"] for e in per_episode], actions)
     (rewards_1, seeds_1, actions_1), (rewards_4, seeds_4, actions_4) = runs[1], runs[4]
     assert seeds_1 == seeds_4 == list(range(1000, 1008))
     assert rewards_1 == rewards_4
     for chain, (a, b) in enumerate(zip(actions_1, actions_4, strict=True)):
-        assert a.shape == b.shape, chain
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-4, msg=f"chain {chain}")
+        assert torch.equal(a, b), f"chain {chain}"

@@ -12,9 +12,10 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from policy_helpers import STATIC, tiny_config
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
+from lerobot_mdt.batch_inputs import GOAL_IMAGE_EMBEDDING
 from lerobot_mdt.encoders import ClipImageTower
 from lerobot_mdt.goal_cache import CACHE_DIR, GoalEmbeddingCache
-from lerobot_mdt.goal_conditioning import GOAL_IMAGE_EMBEDDING, GoalConditioning
+from lerobot_mdt.goal_conditioning import GoalConditioning
 
 TOWER = "MDT-Tiny-CLIP"
 REPO_ID = "local/synthetic_play"
@@ -120,7 +121,7 @@ def test_two_processes_build_the_cache_once_and_read_the_same_embeddings(dataset
 def test_training_reads_goal_embeddings_from_the_cache_without_the_tower(dataset_root, tmp_path):
     root = fresh_copy(dataset_root, tmp_path)
     meta = LeRobotDatasetMetadata(REPO_ID, root=root)
-    config = tiny_config("code_mdt", clip_pretrained="random")
+    config = tiny_config("code_mdt")
     goals = GoalConditioning(config, None, meta.stats, meta)  # None: random towers
     assert not (root / CACHE_DIR).exists()  # built on first use, on the tower's device by then
     index = torch.tensor([0, 5, 20, 30])

@@ -85,7 +85,7 @@ def test_a_labelled_sample_takes_the_window_end_the_batch_gives(tmp_path):
     assert goal[:3].tolist() == [24, 29, 55]
     assert 3 < goal[3] <= 29 and goal[3] != 10  # unlabelled: a sampled future frame, whatever is given
     # The policy's goal conditioning passes on the window end that the labelled-frame sampler puts in the batch.
-    config = tiny_config("cpu", language_encoder="clip", clip_pretrained="random")
+    config = tiny_config("cpu", language_encoder="clip")
     conditioning = GoalConditioning(config, None, meta.stats, meta)  # None: random towers
     batch = {"index": index[:3], GOAL_WINDOW_END: window_end[:3]}
     batch = conditioning.add_play_goals(batch, has_language[:3])

@@ -50,7 +50,7 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
     assert config["type"] == "mdt" and config["preset"] == "cpu_image" and config["hidden_dim"] == 32
     for name in ("model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "train_config.json"):
         assert (checkpoint / name).exists(), name
-    assert (dataset / ".mdt_goal_cache").is_dir()  # goal frames cached next to the dataset, not in the checkpoint
+    assert not (dataset / ".mdt_goal_cache").exists()  # ResNet goal frames are decoded on demand: no copy
 
     log = run(
         [

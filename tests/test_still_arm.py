@@ -1,5 +1,5 @@
 """A do-nothing baseline: a robot that never moves its arm completes no task, so no start state gives
-a success away (a grasped block held above the open drawer once did: opening the hand dropped it in)."""
+a success away (a block held above the open drawer, say, would fall in when the hand opens)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from gym_calvin.env import CalvinEnv
 from gym_calvin.protocol.chains import LONG_HORIZON
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
-# 60 steps are two simulated seconds: a released block lands within about 10 steps and everything
-# has settled long before 60 (the gift above came within 7), while 34 tasks x 3 policies x 2 seeds
-# x 2 scenes keep the file's runtime to a couple of minutes on one core.
+# 60 steps are two simulated seconds: time for a released block to fall onto whatever is below it and
+# come to rest, and for anything left unstable at the start to settle past an oracle's threshold,
+# while 34 tasks x 3 policies x 2 seeds x 2 scenes keep the file to a couple of minutes on one core.
 STEPS = 60
 SEEDS = (0, 1)
 CHAINS = (0, 1, 2, 3)

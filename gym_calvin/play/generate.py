@@ -155,8 +155,8 @@ def windows_wanted(labelled_fraction: float, frames: int, frames_to_come: int, w
     `windows` written before it and about `frames_to_come` still to be generated: enough to keep
     up `labelled_fraction` windows per frame, and up to LEAD_FRAMES' worth of windows more while
     that many frames are still to come. Completions come in bursts: without the lead, a burst early
-    on would be dropped and a lull later never made up (a run with more completions than its asked
-    windows ended 1.3% short); the lead closes to none by the last episode. (With --num-episodes
+    on would be dropped and a lull later never made up (RESULTS.md, "Play data and the scripted
+    agent"); the lead closes to none by the last episode. (With --num-episodes
     the frames to come are estimated from the mean episode so far: a last episode shorter than
     that can leave its shortfall's worth of windows above the asked density.)"""
     lead = labelled_fraction * min(frames_to_come, LEAD_FRAMES)

@@ -352,8 +352,9 @@ def _switch_rail(switch_xyz: Vec3) -> Box:
 
 
 def ground_boxes(robot_base: Vec3) -> tuple[Box, ...]:
-    """Floor around the desk (not rendered: it would fill most of the image and cost ~4 ms per
-    static frame on the CPU renderer) and the pedestal the robot stands on."""
+    """Floor around the desk (not rendered: it would fill most of the image, and the CPU renderer's
+    cost follows the pixels it draws: BENCHMARKS.md, "The static camera's fixed geometry") and
+    the pedestal the robot stands on."""
     x, y, z = robot_base
     return (
         box_between((-2.0, -2.0, -0.02), (2.0, 2.0, 0.0), FLOOR_RGBA, visible=False),

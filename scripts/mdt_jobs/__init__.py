@@ -4,8 +4,9 @@
 on one dataset, and LeRobot's multi_task_dit as a peer), `evaluation` (lerobot-eval runs, learning
 curves), `eval_checkpoints`, `language_separability`, `calvin_parity` (against calvin_env itself) and
 `benchmark` (speed: the policies side by side, the env, data loading, a training step, a GPU check).
-Each job is a frozen settings dataclass filled by its command line (`mdt_jobs.cli`) and a `main`;
-the files in scripts/ are those command lines. The runtime packages never import this one.
+The two long jobs, `main_job` and `ablations`, are frozen settings dataclasses filled by their command
+lines (`mdt_jobs.cli`) with a `run_job`; the other commands parse plain argparse flags in their `main`.
+The files in scripts/ call those entry points. The runtime packages never import this one.
 
 The jobs run CALVIN, so they need the optional env distribution; without it importing any of them
 fails here with the install command rather than deep inside a job.

@@ -8,10 +8,9 @@ Each row is the main job (`mdt_jobs.main_job`) with the row's settings (`ROWS`: 
 main job's) in <output-dir>/<row>/ on one dataset generated once in <output-dir>/, so a finished row
 is skipped and an interrupted one continues where it stopped (each stage's settings recorded beside
 it, a resume with other settings an error: `mdt_jobs.stage_settings`). Rows train for the same time, not the
-same steps: a step with both goal passes costs about twice one with language goals only (RESULTS.md,
-"Goal modalities": 3,000 and 6,000 such steps took the same minutes side by side), so `--steps` is
-the language-only rows' count (the main job's) and the other rows get as many as fit in the same
-time (`--both-passes-step-cost`).
+same steps: a step with both goal passes costs more than one with language goals only (RESULTS.md,
+"Goal modalities", measures the ratio), so `--steps` is the language-only rows' count (the main job's)
+and the other rows get as many as fit in the same time (`--both-passes-step-cost`).
 
 The row `multi_task_dit` is LeRobot's own language-conditioned diffusion transformer, trained by the
 main job's trainer (`lerobot_mdt.train`, the frames in memory) on the same dataset's labelled frames
@@ -42,9 +41,8 @@ from mdt_jobs.evaluation import evaluate
 from mdt_jobs.main_job import MainJob
 from mdt_jobs.stage_settings import input_settings, run_once
 
-# The default step costs, in language-only MDT steps, measured on the 2-core AMD EPYC (other machines:
-# --both-passes-step-cost / --peer-step-cost). RESULTS.md, "Goal modalities": at the same training time,
-# language only runs twice the steps of both goal passes, with CALVIN's windows and with the whole attempt.
+# The default step costs, in language-only MDT steps, as measured on the 2-core AMD EPYC of RESULTS.md,
+# "Goal modalities" (other machines: --both-passes-step-cost / --peer-step-cost).
 BOTH_PASSES_STEP_COST = 2.0
 
 # Row name -> its overrides of the main job's settings.
@@ -61,8 +59,7 @@ ALL_ROWS = (*ROWS, PEER_ROW)
 DEFAULT_ROWS = ("language_only", "language_only_seed_1")
 # Rows evaluated with our training paraphrases as well as CALVIN's sentences.
 TRAIN_LANGUAGE_ROWS = (*DEFAULT_ROWS, PEER_ROW)
-# RESULTS.md, "The LeRobot peer": a multi_task_dit step as configured below costs this many language-only MDT
-# steps (2.98 against 5.04 steps/s side by side, one torch thread each).
+# A multi_task_dit step as configured below, in language-only MDT steps (RESULTS.md, "The LeRobot peer").
 PEER_STEP_COST = 1.7
 # The stand-in text tower: CLIP's text architecture at the width of MDT's cpu preset, two layers.
 CLIP_STAND_IN = {
@@ -90,11 +87,12 @@ class Ablations:
     language_windows: str = option("attempt", choices=LANGUAGE_WINDOWS)
     both_passes_step_cost: float = option(
         BOTH_PASSES_STEP_COST,
-        "a both-goal-pass step in language-only steps: those rows train --steps / this (measured here: 2.0)",
+        "a both-goal-pass step in language-only steps: those rows train --steps / this (RESULTS.md, Goal modalities)",
     )
     peer_step_cost: float = option(
         PEER_STEP_COST,
-        "a multi_task_dit step in language-only MDT steps: the peer trains --steps / this (measured here: 1.7)",
+        "a multi_task_dit step in language-only MDT steps: the peer trains --steps / this "
+        "(RESULTS.md, The LeRobot peer)",
     )
 
     def __post_init__(self):

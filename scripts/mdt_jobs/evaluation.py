@@ -31,8 +31,8 @@ class EvalSettings:
     """How lerobot-eval runs: scene, whether the policy reads both cameras, device, parallel envs,
     the evaluation seed (chain i runs (seed + i) % 1000; 1500: validation chains 500-599), the
     single-task suite (all_tasks or a comma-separated list) and the pixels of the videos' frames
-    (lerobot-eval records up to 10 episodes per task, rendering every step of them: at 100 pixels a
-    frame costs about a third of one at the camera's 200: BENCHMARKS.md, "The decoder cache and the videos' frames")."""
+    (lerobot-eval records up to 10 episodes per task, rendering every step of them, and a frame's cost
+    follows its pixels: BENCHMARKS.md, "The decoder cache and the videos' frames")."""
 
     scene: str = "D"
     cameras: bool = False

@@ -80,7 +80,7 @@ class MainJob:
     goal_modalities: str = option(
         "language_only",
         "goals the policy trains on: both (MDT's language and goal-state passes), language_only (the "
-        "labelled windows; a step costs about half; RESULTS.md, Goal modalities, compares them at the same "
+        "labelled windows, a cheaper step; RESULTS.md, Goal modalities, compares them at the same "
         "training time)",
         choices=GOAL_MODALITIES,
     )

@@ -55,13 +55,20 @@ STATIC = "observation.images.static"
 SCALE_FPS = 30
 
 
-def policy_config(preset: str, meta: LeRobotDatasetMetadata, device: str) -> MDTConfig:
+def policy_config(preset: str, meta: LeRobotDatasetMetadata, device: str, **overrides) -> MDTConfig:
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
     features = dataset_to_policy_features(meta.features)
     outputs = {k: f for k, f in features.items() if k == "action"}
     inputs = {k: f for k, f in features.items() if k.startswith("observation.")}
-    return MDTConfig(preset=preset, input_features=inputs, output_features=outputs, device=device, clip_pretrained=None)
+    return MDTConfig(
+        preset=preset,
+        input_features=inputs,
+        output_features=outputs,
+        device=device,
+        clip_pretrained="random",
+        **overrides,
+    )
 
 
 def loader(root: Path, meta, config: MDTConfig, goal_offset: int | None, batch_size: int):
@@ -274,16 +281,6 @@ def measure_scale(args) -> dict:
     return result
 
 
-def modality_config(preset: str, meta: LeRobotDatasetMetadata, modalities: str) -> MDTConfig:
-    config = policy_config(preset, meta, "cpu")
-    sizes = {k: v for k, v in TINY_MDT.items() if k != "clip_vision_model" or preset == "code_mdt"}
-    for name, value in {**sizes, "goal_modalities": modalities, "use_ema": False}.items():
-        setattr(config, name, value)
-    if preset == "cpu_image":
-        config.camera_keys = [STATIC]
-    return config
-
-
 def measure_modalities(args) -> dict:
     """Image goals only against language goals only, every frame labelled: the same batches."""
     results = {}
@@ -295,7 +292,7 @@ def measure_modalities(args) -> dict:
         for preset in args.presets:
             row = {}
             for modalities in ("language_only", "vision_only"):
-                config = modality_config(preset, meta, modalities)
+                config = policy_config(preset, meta, "cpu", **TINY_MDT, goal_modalities=modalities)
                 policy = MDTPolicy(config, dataset_meta=meta, dataset_stats=meta.stats)
                 pre, _ = make_mdt_pre_post_processors(config, dataset_stats=meta.stats)
                 torch.manual_seed(0)
