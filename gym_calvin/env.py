@@ -376,7 +376,7 @@ class CalvinEnv(gym.Env):
         orientation = self._p.getQuaternionFromEuler(robot.tool_pose()[1].tolist())
         aim = np.array(tcp_pos, dtype=float)
         for _ in range(IK_MAX_SOLVES):
-            joints = robot._solve_ik(aim.tolist(), orientation)
+            joints = robot.solve_ik(aim.tolist(), orientation)
             robot.reset(joints)
             miss = tcp_pos - robot.tool_pose()[0]
             if np.linalg.norm(miss) < IK_TOLERANCE:

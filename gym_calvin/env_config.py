@@ -7,6 +7,10 @@ comma-separated list of them evaluates each task from random valid start states 
 instruction by a goal image, `observation.images.goal`. `--env.joined_state=true` appends the scene's
 state to `observation.state` (39 values, no `observation.environment_state`) for policies that read
 only that key, trained on data with the same layout (`gym_calvin.data.labelled`).
+`--env.state_layout=collision_code` gives `observation.state` as CollisionCode's CALVIN datasets store
+it, 8 values: tool position and Euler angles, a zero, the gripper's opening (`gym_calvin.state_layouts`);
+the default `robot_obs` is CALVIN's 15. The hub's other CALVIN layouts need only lerobot-eval's
+`--rename_map` for their keys (and `--env.action_mode` where their actions are absolute).
 """
 
 from __future__ import annotations
@@ -15,13 +19,12 @@ import functools
 from dataclasses import dataclass, field
 
 import gymnasium as gym
-import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from gym_calvin import gym_id
-from gym_calvin.env import ACTION_DIM, ROBOT_OBS_DIM, check_settings
+from gym_calvin.env import ACTION_DIM, check_settings
 from gym_calvin.goal_images import GOAL_TYPES, make_calvin_env
 from gym_calvin.lerobot_compat import LazyAsyncVectorEnv, config_errors, freeze_after_episode_end
 from gym_calvin.protocol.chains import LONG_HORIZON, max_episode_steps
@@ -29,6 +32,7 @@ from gym_calvin.protocol.results import CHAIN_SUITE, TASK_SUITE
 from gym_calvin.protocol.task_specs import TASK_NAMES
 from gym_calvin.sim.camera import GRIPPER_CAMERA, STATIC_CAMERA
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
+from gym_calvin.state_layouts import ROBOT_OBS, check_state_layout, state_dim, wrap_state
 
 ALL_TASKS = "all_tasks"
 
@@ -49,29 +53,9 @@ def parse_tasks(task: str) -> tuple[str, ...]:
     return names
 
 
-class JoinedState(gym.ObservationWrapper):
-    """`agent_pos` followed by `environment_state` as one `agent_pos`, the layout of play data
-    written with `joined_state`."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        parts = dict(env.observation_space.spaces)
-        robot, scene = parts.pop("agent_pos"), parts.pop("environment_state")
-        low, high = np.concatenate([robot.low, scene.low]), np.concatenate([robot.high, scene.high])
-        parts["agent_pos"] = gym.spaces.Box(low, high, dtype=np.float32)
-        self.observation_space = gym.spaces.Dict(parts)
-
-    def observation(self, observation: dict) -> dict:
-        observation = dict(observation)
-        scene = observation.pop("environment_state")
-        observation["agent_pos"] = np.concatenate([observation["agent_pos"], scene])
-        return observation
-
-
-def _make_env(gym_id: str, kwargs: dict, joined_state: bool = False) -> gym.Env:
+def _make_env(gym_id: str, kwargs: dict, state_layout: str, joined_state: bool) -> gym.Env:
     """`gym.make`, from this module so that async workers import gym_calvin (and its gym ids)."""
-    env = gym.make(gym_id, **kwargs)
-    return JoinedState(env) if joined_state else env
+    return wrap_state(gym.make(gym_id, **kwargs), state_layout, joined_state)
 
 
 @EnvConfig.register_subclass("calvin")
@@ -93,6 +77,8 @@ class CalvinEnvConfig(EnvConfig):
     # Pixels of the videos' frames (the static camera seen from its pose); smaller is cheaper.
     render_size: int = STATIC_CAMERA["size"]
     joined_state: bool = False  # environment_state appended to agent_pos (observation.state)
+    # observation.state as a published dataset stores it: "robot_obs" or "collision_code" (gym_calvin.state_layouts).
+    state_layout: str = ROBOT_OBS
     # A calvin_env checkout to build CALVIN's own scenes from (else $CALVIN_ENV_PATH, else ours).
     calvin_env_path: str | None = None
     features: dict[str, PolicyFeature] = field(
@@ -113,11 +99,9 @@ class CalvinEnvConfig(EnvConfig):
             self._check()
         if self.episode_length is None:
             self.episode_length = max_episode_steps(self.task)
-        if self.joined_state:
-            state = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM + SCENE_OBS_DIM,))
-            self.features["agent_pos"] = state
-        else:
-            self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM,))
+        state = (state_dim(self.state_layout, self.joined_state),)
+        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=state)
+        if not self.joined_state:
             self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(SCENE_OBS_DIM,))
         if self.obs_type != "state":
             size = STATIC_CAMERA["size"]
@@ -136,6 +120,7 @@ class CalvinEnvConfig(EnvConfig):
         if self.goal_type not in GOAL_TYPES:
             raise ValueError(f"Unknown goal_type {self.goal_type!r}; valid values: {', '.join(GOAL_TYPES)}")
         check_settings(self.scene, self.obs_type, self.action_mode, self.renderer, self.render_size)
+        check_state_layout(self.state_layout, self.joined_state)
 
     @property
     def tasks(self) -> tuple[str, ...]:
@@ -181,7 +166,7 @@ class CalvinEnvConfig(EnvConfig):
     def _vector_env(self, task: str, n_envs: int, spaces: tuple | None):
         """Sync, or lazily started async (`spaces` given) vector env of `n_envs` copies of `task`."""
         kwargs = {"disable_env_checker": self.disable_env_checker, **self.gym_kwargs}
-        make_env = functools.partial(_make_env, gym_id(task), kwargs, self.joined_state)
+        make_env = functools.partial(_make_env, gym_id(task), kwargs, self.state_layout, self.joined_state)
         if spaces is not None:
             return LazyAsyncVectorEnv([make_env] * n_envs, *spaces)
         return gym.vector.SyncVectorEnv(
@@ -193,7 +178,7 @@ class CalvinEnvConfig(EnvConfig):
         """(observation_space, action_space, metadata) of a sub-env; the same for every task."""
         kwargs = {key: value for key, value in self.gym_kwargs.items() if key != "max_episode_steps"}
         env = make_calvin_env(task=task, **kwargs)
-        env = JoinedState(env) if self.joined_state else env
+        env = wrap_state(env, self.state_layout, self.joined_state)
         try:
             return env.observation_space, env.action_space, env.metadata
         finally:

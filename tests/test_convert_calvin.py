@@ -1,5 +1,6 @@
 """The converter (`calvin-convert`, `gym_calvin.data.cli`) on a small split written in CALVIN's exact on-disk format."""
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -213,6 +214,67 @@ def test_scene_flag_overrides_scene_info(tmp_path):
     item = LeRobotDataset(REPO_ID, root=root)[0]
     red = item[ENVIRONMENT_STATE].numpy()[6:12]
     np.testing.assert_allclose(red, COLOR_CODE["red"] + np.arange(6) + sorted(SEGMENTS)[0][0] / 1000, rtol=1e-6)
+
+
+def scene_warnings(caplog) -> list[str]:
+    messages = [record.getMessage() for record in caplog.records if record.levelno == logging.WARNING]
+    return [message for message in messages if "scene_info.npy" in message]
+
+
+def test_scene_flag_disagreeing_with_scene_info_is_warned_once_and_wins(tmp_path, caplog):
+    split = write_calvin_split(tmp_path / "mine" / "training", scene_info={"calvin_scene_A": [0, 60]}, scene="D")
+    root = tmp_path / "out"
+    with caplog.at_level(logging.WARNING):
+        args = ["--input", str(split), "--output-root", str(root), "--repo-id", REPO_ID, "--max-episodes", "1"]
+        convert_calvin_cli.main([*args, "--scene", "D"])
+    [warning] = scene_warnings(caplog)
+    assert "scene_info.npy names scene A but --scene is D" in warning
+    assert "A: pink, blue, red; D: red, blue, pink" in warning and "Converting as scene D" in warning
+    red = LeRobotDataset(REPO_ID, root=root)[0][ENVIRONMENT_STATE].numpy()[6:12]
+    np.testing.assert_allclose(red, COLOR_CODE["red"] + np.arange(6) + sorted(SEGMENTS)[0][0] / 1000, rtol=1e-6)
+
+
+def test_task_d_d_split_whose_scene_info_names_a_is_warned_once(tmp_path, caplog):
+    split = write_calvin_split(tmp_path / "task_D_D" / "training", scene_info={"calvin_scene_A": [0, 60]}, scene="D")
+    with caplog.at_level(logging.WARNING):
+        convert_calvin.convert(split, tmp_path / "out", REPO_ID, max_episodes=1)
+    [warning] = scene_warnings(caplog)
+    assert "scene_info.npy names scene A but task_D_D/training holds scene D" in warning
+    assert "--scene overrides it" in warning
+
+
+@pytest.mark.parametrize(
+    ("folders", "scene_info", "scene"),
+    [
+        (("task_D_D", "training"), {"calvin_scene_D": [0, 60]}, None),
+        (("task_D_D", "training"), {"calvin_scene_D": [0, 60]}, "D"),
+        (("task_ABCD_D", "training"), SCENE_INFO, None),
+        (("task_ABC_D", "validation"), {"calvin_scene_D": [0, 60]}, None),
+        (("task_ABC_D", "validation"), None, None),
+    ],
+)
+def test_no_warning_where_scene_info_agrees(tmp_path, caplog, folders, scene_info, scene):
+    split = write_calvin_split(tmp_path.joinpath(*folders), scene_info=scene_info, scene=scene)
+    with caplog.at_level(logging.WARNING):
+        convert_calvin.convert(split, tmp_path / "out", REPO_ID, max_episodes=1, scene=scene)
+    assert scene_warnings(caplog) == []
+
+
+@pytest.mark.parametrize(
+    ("folders", "scenes"),
+    [
+        (("task_D_D", "training"), {"D"}),
+        (("task_ABC_D", "training"), {"A", "B", "C"}),
+        (("task_ABCD_D", "validation"), {"D"}),
+        (("calvin_debug_dataset", "training"), {"D"}),
+        (("calvin_debug_dataset", "validation"), {"D"}),
+        (("task_D_D", "extra"), None),
+        (("downloads", "training"), None),
+    ],
+)
+def test_the_scenes_a_split_name_allows(tmp_path, folders, scenes):
+    allowed = convert_calvin.scenes_of_split_name(tmp_path.joinpath(*folders))
+    assert allowed == (None if scenes is None else frozenset(scenes))
 
 
 def _remove_frame(split: Path) -> str:

@@ -56,3 +56,13 @@ def test_every_average_length_of_the_readme_table_is_one_of_results():
 )
 def test_average_lengths_leave_out_standard_errors(cell, expected):
     assert average_lengths(cell) == expected
+
+
+def test_the_readmes_python_example_registers_the_plugins_before_making_a_config():
+    """LeRobot imports plugins only from its CLIs: a Python user calls its discovery first."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    making = [block for block in blocks if "make_policy_config(" in block]
+    assert making, "the README shows how to make MDT's config in Python"
+    for block in making:
+        register = block.find("register_third_party_plugins()")
+        assert 0 <= register < block.find('make_policy_config("'), block

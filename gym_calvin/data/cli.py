@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> None:
         "--scene",
         choices=SCENES,
         default=None,
-        help="force the scene of every frame instead of scene_info.npy",
+        help="force the scene of every frame instead of scene_info.npy (task_D_D downloads whose scene_info.npy "
+        "names A need D); a scene_info.npy that disagrees with it or with the split's folder name is warned about",
     )
     parser.add_argument(
         "--action-mode",

@@ -3,14 +3,18 @@
 Each contiguous segment of `ep_start_end_ids.npy` becomes one LeRobot episode; the windows of
 `lang_annotations/auto_lang_ann.npy` become the sparse language of `gym_calvin.data.dataset`. The blocks of
 `scene_obs` are reordered to red, blue, pink using `scene_info.npy`. Splits without that file
-(validation) were all recorded in env D; `scene` forces one env for every frame, e.g. for old
-downloads of task_D_D whose scene_info.npy names `calvin_scene_A`. Frames stream one at a time, so
+(validation) were all recorded in env D; `scene` forces one env for every frame, e.g. for downloads
+of task_D_D whose scene_info.npy names `calvin_scene_A` (scene A orders its blocks pink, blue, red and
+D red, blue, pink, so that file swaps red and pink). A scene_info.npy that disagrees with `scene` or
+with the scenes the split's folder names allow (task_ABC_D/training: A, B, C; any validation split
+and calvin_debug_dataset: D) is logged as a warning. Frames stream one at a time, so
 memory stays bounded by one episode's vectors (plus its depth maps with `depth`, ~190 kB a frame).
 The command line is `scripts/convert_calvin.py`.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 import time
 import zipfile
@@ -34,7 +38,7 @@ from gym_calvin.data.dataset import (
     LanguageWindow,
     PlayDatasetWriter,
 )
-from gym_calvin.sim.assets import SCENES
+from gym_calvin.sim.assets import SCENES, block_order
 from gym_calvin.sim.scene_obs import to_rgb_order
 
 # File names of a CALVIN split (mees/calvin dataset/README.md).
@@ -44,6 +48,10 @@ SCENE_INFO = "scene_info.npy"
 LANG_ANNOTATIONS = Path("lang_annotations") / "auto_lang_ann.npy"
 SCENE_INFO_KEY = re.compile(r"calvin_scene_([A-Z])")  # keys like "calvin_scene_A"
 SPLIT_WITHOUT_SCENE_INFO = "D"  # CALVIN's validation splits are recorded in env D only
+# Dataset folders: task_<training scenes>_<validation scene>, e.g. task_ABC_D; the debug dataset is env D's.
+DATASET_NAME = re.compile(rf"task_([{''.join(SCENES)}]+)_([{''.join(SCENES)}])")
+DEBUG_DATASET = "calvin_debug_dataset"
+TRAINING, VALIDATION = "training", "validation"
 
 # The npz key of each feature and the shape CALVIN stores it with (docs/calvin.md, dataset layout).
 FEATURE_SOURCES = {
@@ -132,6 +140,51 @@ def load_scene_ranges(split_dir: Path) -> dict[str, tuple[int, int]] | None:
         first, last = (int(v) for v in np.asarray(bounds).reshape(-1))
         ranges[match.group(1)] = (first, last)
     return ranges
+
+
+def scenes_of_split_name(split_dir: Path) -> frozenset[str] | None:
+    """The scenes a split's folder names allow (task_ABC_D/training: A, B, C), or None for other names."""
+    split_dir = split_dir.resolve()
+    split, dataset = split_dir.name, split_dir.parent.name
+    if split not in (TRAINING, VALIDATION):
+        return None
+    if dataset == DEBUG_DATASET:
+        return frozenset(SPLIT_WITHOUT_SCENE_INFO)
+    match = DATASET_NAME.fullmatch(dataset)
+    if match is None:
+        return None
+    return frozenset(match.group(1) if split == TRAINING else match.group(2))
+
+
+def warn_if_scene_info_disagrees(split_dir: Path, scene: str | None) -> None:
+    """One warning where scene_info.npy names other scenes than `scene` or than the split's name allows."""
+    ranges = load_scene_ranges(split_dir)
+    if ranges is None:
+        return
+    named = frozenset(ranges)
+    involved = set(named)
+    disagreements = []
+    if scene is not None and named != {scene}:
+        disagreements.append(f"--scene is {scene}")
+        involved.add(scene)
+    allowed = scenes_of_split_name(split_dir)
+    if allowed is not None and not named <= allowed:
+        resolved = split_dir.resolve()
+        disagreements.append(f"{resolved.parent.name}/{resolved.name} holds scene {', '.join(sorted(allowed))}")
+        involved |= allowed
+    if not disagreements:
+        return
+    orders = "; ".join(f"{name}: {', '.join(block_order(name))}" for name in sorted(involved))
+    choice = f"as scene {scene}" if scene is not None else "by scene_info.npy (--scene overrides it)"
+    logging.warning(
+        "%s names scene %s but %s. The blocks' order in scene_obs differs by scene (%s), so a wrong scene "
+        "swaps blocks in environment_state. Converting %s.",
+        split_dir / SCENE_INFO,
+        ", ".join(sorted(named)),
+        " and ".join(disagreements),
+        orders,
+        choice,
+    )
 
 
 def load_segments(split_dir: Path, scene: str | None = None) -> list[Segment]:
@@ -279,6 +332,7 @@ def convert(
         raise ValueError(f"unknown scene {scene!r}; expected one of {SCENES}")
     if max_episodes is not None and max_episodes < 1:
         raise ValueError(f"max_episodes must be at least 1, got {max_episodes}")
+    warn_if_scene_info_disagrees(split_dir, scene)
     all_segments = load_segments(split_dir, scene)
     windows = windows_by_segment(load_windows(split_dir), all_segments, split_dir)
     segments = all_segments[:max_episodes]

@@ -175,11 +175,11 @@ class PandaRobot:
 
     def _drive(self, gripper: float):
         orn = self._p.getQuaternionFromEuler(self.target_euler.tolist())
-        self._command_joints(self._solve_ik(self.target_pos.tolist(), orn))
+        self._command_joints(self.solve_ik(self.target_pos.tolist(), orn))
         self.gripper_action = 1 if gripper > 0 else -1
         self._command_gripper()
 
-    def _solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
+    def solve_ik(self, tcp_pos, tcp_orn) -> np.ndarray:
         """Arm joints (7) that put the tool-centre point at the pose, clipped to the joint limits."""
         link_pos = tcp_pos
         if self.ik_offset is not None:  # (PyBullet's multiplyTransforms rounds to float32)
