@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
@@ -28,7 +27,7 @@ from .edm import (
     TRAIN_SIGMA_MAX,
     TRAIN_SIGMA_MIN,
 )
-from .encoders import RANDOM_WEIGHTS, looks_local
+from .encoders import RANDOM_WEIGHTS, missing_sentence_encoder
 from .goals import GOAL_SAMPLINGS
 from .presets import PRESETS
 
@@ -318,14 +317,9 @@ class MDTConfig(PreTrainedConfig):
                 "initialised frozen CLIP towers. Pass --policy.clip_pretrained=openai (open_clip's weights, "
                 f"downloaded once) or a local checkpoint file (or --policy.clip_pretrained={RANDOM_WEIGHTS} for tests)"
             )
-
-        path = self.sentence_encoder_path
-        if self.language_encoder == "sentence_transformer" and path and looks_local(path):
-            if not Path(path).expanduser().is_dir():
-                raise ValueError(
-                    f"MDTConfig.sentence_encoder_path {path!r} does not exist: give a local directory holding a "
-                    "Hugging Face model, or a hub id such as sentence-transformers/all-MiniLM-L6-v2"
-                )
+        if self.language_encoder == "sentence_transformer":
+            if problem := missing_sentence_encoder(self.sentence_encoder_path):
+                raise ValueError(f"MDTConfig.{problem}")
 
     def preset_overrides(self) -> dict[str, object]:
         """The preset-controlled fields whose value differs from the preset (for logging)."""

@@ -78,6 +78,14 @@ def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset:
     return first_key_from[target]
 
 
+def task_runs(task: np.ndarray, episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first and last row of every run of one task index within one episode, in row order."""
+    if not len(task):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, (task[1:] != task[:-1]) | (episode[1:] != episode[:-1])])
+    return starts, np.r_[starts[1:], len(task)] - 1
+
+
 class PlayGoals:
     """Per-frame goal inputs of a play dataset and the goal of each training sample.
 
@@ -142,17 +150,11 @@ class PlayGoals:
     def _window_ends(frames: pd.DataFrame, dataset_meta) -> np.ndarray:
         """For each frame, the last frame of the run of its (non-empty) task within its episode; -1 if unlabelled."""
         tasks = dataset_meta.tasks
-        empty = {int(tasks.loc[name, "task_index"]) for name in tasks.index if not str(name).strip()}
+        empty = [int(tasks.loc[name, "task_index"]) for name in tasks.index if not str(name).strip()]
         task = frames["task_index"].to_numpy()
-        episode = frames["episode_index"].to_numpy()
-        ends = np.full(len(frames), -1, dtype=np.int64)
-        run_end = len(frames) - 1
-        for i in range(len(frames) - 1, -1, -1):
-            if i == len(frames) - 1 or task[i + 1] != task[i] or episode[i + 1] != episode[i]:
-                run_end = i
-            if int(task[i]) not in empty:
-                ends[i] = run_end
-        return ends
+        starts, lasts = task_runs(task, frames["episode_index"].to_numpy())
+        run_end = np.repeat(lasts, lasts - starts + 1)
+        return np.where(np.isin(task, empty), -1, run_end).astype(np.int64)
 
     def goal_index(
         self,

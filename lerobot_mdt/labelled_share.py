@@ -22,6 +22,7 @@ import torch
 from torch.utils.data import Dataset
 
 from .batch_inputs import GOAL_WINDOW_END, TASK
+from .goals import task_runs
 
 # Every window of a play dataset, global frame indices, end inclusive (the gym_calvin play-data schema:
 # written by its generator and by the CALVIN converter, which keeps CALVIN's overlapping windows).
@@ -46,9 +47,8 @@ def labelled_windows(root: Path) -> pd.DataFrame:
     ).sort_values("index")
     tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
     sentence_of = {int(i): str(name) for name, i in zip(tasks.index, tasks["task_index"], strict=True)}
-    task, episode, index = (frames[c].to_numpy() for c in ("task_index", "episode_index", "index"))
-    starts = np.flatnonzero(np.r_[True, (task[1:] != task[:-1]) | (episode[1:] != episode[:-1])])
-    ends = np.r_[starts[1:], len(task)] - 1
+    task, index = frames["task_index"].to_numpy(), frames["index"].to_numpy()
+    starts, ends = task_runs(task, frames["episode_index"].to_numpy())
     sentences = [sentence_of[int(task[s])] for s in starts]
     windows = pd.DataFrame({"start_index": index[starts], "end_index": index[ends], "sentence": sentences})
     return windows[windows["sentence"].str.strip() != ""].reset_index(drop=True)

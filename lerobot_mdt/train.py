@@ -26,10 +26,14 @@ def language_share(policy_config) -> float | None:
     return 1.0 if policy_config.goal_modalities == "language_only" else policy_config.language_batch_fraction
 
 
+def held_in_memory(dataset):
+    """A camera-free dataset held in memory (`InMemoryStateDataset`); one with cameras as it is."""
+    return dataset if dataset.meta.camera_keys else InMemoryStateDataset(dataset)
+
+
 def mdt_training_dataset(dataset, policy_config):
     """The training dataset as MDT draws it: in memory when camera-free, at the policy's language share."""
-    if dataset.meta.camera_keys == []:
-        dataset = InMemoryStateDataset(dataset)
+    dataset = held_in_memory(dataset)
     share = language_share(policy_config)
     return dataset if share is None else LabelledShareDataset(dataset, share)
 
@@ -41,8 +45,7 @@ def run_lerobot_train(wrap) -> None:
 
     def make_wrapped(cfg):
         train, evaluation = make_datasets(cfg)
-        held = None if evaluation is None or evaluation.meta.camera_keys else InMemoryStateDataset(evaluation)
-        return wrap(train, cfg.policy), held or evaluation
+        return wrap(train, cfg.policy), None if evaluation is None else held_in_memory(evaluation)
 
     lerobot_train.make_train_eval_datasets = make_wrapped
     lerobot_train.main()
