@@ -33,3 +33,16 @@ def dataset_stub(tmp_path):
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text("{}")
     return root
+
+
+@pytest.fixture
+def calvin_env(closing):
+    """`calvin_env(config, n_envs=1, use_async_envs=False, suite=None, task_id=None)`: the vector env LeRobot's
+    `make_task_env` builds for one task of a `CalvinEnvConfig` (its first suite's first task by default),
+    closed when the test ends."""
+    from lerobot.envs import make_task_env
+
+    def make(config, n_envs=1, use_async_envs=False, suite=None, task_id=None):
+        return closing(make_task_env(config, suite, task_id, n_envs=n_envs, use_async_envs=use_async_envs))
+
+    return make

@@ -175,7 +175,7 @@ def test_each_env_keeps_its_own_queue_goal_and_noise_whatever_shares_its_batch()
 def test_lerobot_eval_gives_each_chain_the_same_actions_and_result_at_batch_sizes_1_and_4(closing):
     """CALVIN resets the policy of the one rollout whose subtask changed: a chain's rollout does not
     depend on which chains share its batch. The same 8 chains, seed 1000, in envs of 1 and of 4."""
-    from lerobot.envs import make_env_pre_post_processors
+    from lerobot.envs import make_env_pre_post_processors, make_task_env
     from lerobot.scripts.lerobot_eval import eval_policy
 
     from gym_calvin.env_config import CalvinEnvConfig
@@ -187,7 +187,7 @@ def test_lerobot_eval_gives_each_chain_the_same_actions_and_result_at_batch_size
     env_pre, env_post = make_env_pre_post_processors(env_config, policy.config)
     runs = {}
     for batch_size in (1, 4):
-        vec = closing(env_config.create_envs(n_envs=batch_size)["calvin"][0])
+        vec = closing(make_task_env(env_config, n_envs=batch_size))
         info = eval_policy(
             vec, policy, env_pre, env_post, pre, post, n_episodes=8, return_episode_data=True, start_seed=1000
         )

@@ -8,6 +8,7 @@ import sys
 import draccus
 import pytest
 import torch
+from eval_infos import eval_info
 from policy_helpers import raw_batch, tiny_policy
 
 from gym_calvin.env_config import CalvinEnvConfig
@@ -35,14 +36,9 @@ def test_checkpoints_are_found_by_step_and_plotted(tmp_path):
 def test_curve_point_reads_chains_and_tasks_and_plots_against_minutes(tmp_path):
     curve_script = evaluation
     # Chains 500 and 501 (evaluation seed 1500): 2 and 0 subtasks completed.
-    chains_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [2.0, 0.0]}}]}
-    tasks_info = {
-        "per_task": [
-            {"task_group": "calvin_tasks", "task_id": 0, "metrics": {"successes": [True, False, True]}},
-            {"task_group": "calvin_tasks", "task_id": 1, "metrics": {"successes": [False, False, False]}},
-        ]
-    }
-    row = curve_script.curve_point(3000, chains_info, tasks_info, minutes=7.5, seed=1500)
+    chains_info = eval_info(("long_horizon", 0, [2.0, 0.0]), seed=1500)
+    tasks_info = _eval_info("all_tasks", [(0, [1.0, 0.0, 1.0]), (1, [0.0, 0.0, 0.0])])
+    row = curve_script.curve_point(3000, chains_info, tasks_info, minutes=7.5)
     assert row["step"] == 3000 and row["minutes"] == 7.5 and row["chains"] == 2
     assert row["avg_len"] == pytest.approx(1.0) and row["sr1"] == pytest.approx(0.5)
     assert row["task_episodes"] == 3 and row["task_mean"] == pytest.approx(1 / 3)
@@ -162,13 +158,11 @@ def test_the_job_trains_with_mdts_trainer_unless_the_plain_lerobot_train_is_aske
 
 
 def _eval_info(suite: str, per_episode: list[tuple[int, list[float]]]) -> dict:
-    """lerobot-eval's eval_info.json shape: per task id, the episodes' summed rewards."""
-    return {
-        "per_task": [
-            {"task_group": suite, "task_id": task_id, "metrics": {"sum_rewards": r, "successes": [x > 0 for x in r]}}
-            for task_id, r in per_episode
-        ]
-    }
+    """lerobot-eval's eval_info.json: per task id, the episodes' summed rewards (a success where positive)."""
+    info = eval_info(*((suite, task_id, rewards) for task_id, rewards in per_episode))
+    for entry in info["per_task"]:
+        entry["metrics"]["successes"] = [x > 0 for x in entry["metrics"]["sum_rewards"]]
+    return info
 
 
 def test_ablation_step_costs_are_passed_in(tmp_path, dataset_stub):
@@ -210,8 +204,8 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
     for row, (completed, task_successes) in {"both": (1.0, 1), "language_only": (3.0, 2)}.items():
         paths = main.JobPaths.of(jobs[row])
         for path, info in (
-            (paths.chains, _eval_info("calvin", [(0, [completed, 0.0])])),
-            (paths.tasks, _eval_info("calvin_tasks", [(0, [1.0] * task_successes + [0.0] * (2 - task_successes))])),
+            (paths.chains, _eval_info("long_horizon", [(0, [completed, 0.0])])),
+            (paths.tasks, _eval_info("all_tasks", [(0, [1.0] * task_successes + [0.0] * (2 - task_successes))])),
         ):
             path.mkdir(parents=True)
             (path / "eval_info.json").write_text(json.dumps(info))
@@ -219,7 +213,7 @@ def test_ablation_table_and_plot_from_finished_rows(tmp_path, dataset_stub):
     paraphrases = ablations.eval_dirs(main.JobPaths.of(jobs["language_only"]), "train_language")
     for path, info in zip(
         paraphrases,
-        (_eval_info("calvin", [(0, [2.0, 2.0])]), _eval_info("calvin_tasks", [(0, [1.0, 0.0])])),
+        (_eval_info("long_horizon", [(0, [2.0, 2.0])]), _eval_info("all_tasks", [(0, [1.0, 0.0])])),
         strict=True,
     ):
         path.mkdir(parents=True)

@@ -150,12 +150,12 @@ def test_env_config_passes_the_checkout(checkout):
     assert JOINT_PARTS == tuple(JOINT_NAMES)
 
 
-def test_lerobot_rollout_runs_chains_in_calvin_mode(checkout, monkeypatch, closing):
+def test_lerobot_rollout_runs_chains_in_calvin_mode(checkout, monkeypatch, calvin_env):
     monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
     config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state", calvin_env_path=str(checkout))
-    vec = closing(config.create_envs(n_envs=2)["calvin"][0])
-    assert all(env.unwrapped.calvin_env_path == str(checkout.resolve()) for env in vec.envs)
-    out = run_rollout(vec, RecordingPolicy(), seeds=[1000, 1001])
+    vec = calvin_env(config, n_envs=2)
+    out = run_rollout(vec, config, RecordingPolicy(), seeds=[1000, 1001])
+    assert all(env.unwrapped.calvin_env_path == str(checkout.resolve()) for env in vec._envs)
     assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
 
 

@@ -9,7 +9,8 @@ from gym_calvin import episodes
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.episodes import FREE_PLAY
-from gym_calvin.lerobot_compat import ConfigError
+from gym_calvin.config_errors import ConfigError
+from gym_calvin.env_processor import CalvinInstructionStep
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.scene_states import calvin_state_rng, initial_scene_obs
@@ -401,10 +402,10 @@ def test_chain_of_five_successes_ends_with_success(monkeypatch, closing):
         env.step(STILL)  # the completed count cannot grow past the chain's length
 
 
-def test_env_config_features_and_parallel_envs(closing):
+def test_env_config_features_and_parallel_envs(calvin_env):
     config = CalvinEnvConfig(obs_type="state")
     preprocessor, postprocessor = config.get_env_processors()
-    assert len(preprocessor.steps) == 0 and len(postprocessor.steps) == 0, "the env's keys are LeRobot's already"
+    assert [type(step) for step in preprocessor.steps] == [CalvinInstructionStep] and not postprocessor.steps
     assert config.episode_length == 5 * SUBTASK_MAX_STEPS
     assert set(config.features) == {"action", "agent_pos", "environment_state"}
     assert set(config.features) <= set(config.features_map)
@@ -414,15 +415,20 @@ def test_env_config_features_and_parallel_envs(closing):
     assert pixels.features["pixels/gripper"].shape == (84, 84, 3)
     assert pixels.features_map["pixels/gripper"] == "observation.images.gripper"
 
-    envs = CalvinEnvConfig(task="open_drawer", obs_type="state").create_envs(n_envs=2, use_async_envs=True)
-    assert list(envs) == ["calvin_tasks"] and list(envs["calvin_tasks"]) == [TASK_NAMES.index("open_drawer")]
-    vec = closing(envs["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    vec = calvin_env(CalvinEnvConfig(task="open_drawer", obs_type="state"), n_envs=2, use_async_envs=True)
+    assert (vec.task_group, vec.task_id) == ("open_drawer", TASK_NAMES.index("open_drawer"))
     obs, _ = vec.reset(seed=[0, 1])
-    assert obs["agent_pos"].shape == (2, 15) and obs["environment_state"].shape == (2, 24)
+    assert obs["observation.state"].shape == (2, 15) and obs["observation.environment_state"].shape == (2, 24)
     assert list(vec.call("task_description")) == [EVAL_SENTENCES["open_drawer"]] * 2
     assert vec.call("_max_episode_steps") == (SUBTASK_MAX_STEPS, SUBTASK_MAX_STEPS)
     obs, reward, *_ = vec.step(np.tile(STILL, (2, 1)))
     assert reward.shape == (2,)
+    # LeRobot's descriptor: CALVIN's control rate, relative actions as deltas, the dataset's names.
+    descriptor = vec.descriptor
+    assert descriptor.fps == 30 and descriptor.control_mode == "delta" and descriptor.robot_type == "franka_panda"
+    assert descriptor.action_feature.names[0] == "rel_x"
+    absolute = calvin_env(CalvinEnvConfig(task="open_drawer", obs_type="state", action_mode="absolute"))
+    assert absolute.descriptor.control_mode == "eef_pose" and absolute.descriptor.action_feature.names[0] == "tcp_x"
 
 
 def test_unversioned_gym_ids_make_the_latest_version_with_a_warning(closing):

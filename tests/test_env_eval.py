@@ -1,22 +1,26 @@
-"""CALVIN's protocols inside lerobot-eval: chains by seed, the single-task suite, image goals."""
+"""CALVIN's protocols inside lerobot-eval: chains by seed, the single-task suites, image goals."""
 
 from __future__ import annotations
+
+from functools import partial
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+from lerobot.envs import make_env
+from lerobot.envs.utils import env_to_policy_features
+from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from lerobot.scripts.lerobot_eval import rollout
 
-from gym_calvin import episodes
+from gym_calvin import episodes, lerobot_sim
+from gym_calvin.config_errors import ConfigError
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig, parse_tasks
 from gym_calvin.goal_images import GoalImages
-from gym_calvin.lerobot_compat import ConfigError
 from gym_calvin.protocol.chains import LONG_HORIZON, chain_index, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES
-from gym_calvin.protocol.results import calvin_table
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
 STILL = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32)
@@ -39,12 +43,21 @@ class RecordingPolicy(torch.nn.Module):
         return torch.from_numpy(np.tile(STILL, (len(observation["task"]), 1)))
 
 
-def identity(x):
-    return x
+def empty_policy_processors() -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
+    """A policy's pre- and postprocessor without steps, of the kinds lerobot-eval passes to its rollout."""
+    post = PolicyProcessorPipeline(steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action)
+    return PolicyProcessorPipeline(steps=[]), post
 
 
-def run_rollout(vec, policy, seeds):
-    return rollout(vec, policy, identity, identity, identity, identity, seeds=seeds)
+def run_rollout(vec, config, policy, seeds):
+    """LeRobot's rollout with the env's own processors (as lerobot-eval builds them) and no policy processors."""
+    return rollout(vec, policy, *config.get_env_processors(), *empty_policy_processors(), seeds=seeds)
+
+
+def every_subtask_done_env(*args):
+    """`lerobot_sim.make_env` in which every subtask succeeds at once; a worker process runs it too."""
+    episodes.is_task_done = lambda task, start, now: True
+    return lerobot_sim.make_env(*args)
 
 
 def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins(closing):
@@ -59,98 +72,129 @@ def test_seeded_reset_runs_chain_seed_mod_1000_and_chain_index_still_wins(closin
         env.reset(options={"chain_index": 1000})
 
 
-def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch, closing):
-    """Every subtask succeeds at once: the policy must see the chain's 5 sentences in order."""
-    monkeypatch.setattr(episodes, "is_task_done", lambda task, start, now: True)
+@pytest.mark.parametrize("use_async_envs", [False, True])
+def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monkeypatch, use_async_envs):
+    """Every subtask succeeds at once: the policy must see the chain's 5 sentences in order, also when each
+    env runs in a worker process (which reports its attributes only at reset)."""
+    real_env_fns = lerobot_sim.env_fns
+
+    def env_fns(*args, **kwargs):
+        suites = real_env_fns(*args, **kwargs)
+        return {
+            suite: {task_id: [partial(every_subtask_done_env, *fn.args) for fn in fns] for task_id, fns in tasks.items()}
+            for suite, tasks in suites.items()
+        }
+
+    monkeypatch.setattr(lerobot_sim, "env_fns", env_fns)
     chains = get_sequences()
-    envs = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state").create_envs(n_envs=2)
-    assert list(envs) == ["calvin"] and list(envs["calvin"]) == [0]
-    vec = closing(envs["calvin"][0])
-    policy = RecordingPolicy()
-    out = run_rollout(vec, policy, seeds=[1000, 1001])
+    config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state")
+    envs = make_env(config, n_envs=2, use_async_envs=use_async_envs)
+    assert list(envs) == ["long_horizon"] and list(envs["long_horizon"]) == [0]
+    vec = envs["long_horizon"][0]
+    try:
+        policy = RecordingPolicy()
+        out = run_rollout(vec, config, policy, seeds=[1000, 1001])
+    finally:
+        vec.close()
     assert out["reward"].sum(dim=1).tolist() == [5.0, 5.0]
     assert out["success"].any(dim=1).tolist() == [True, True]
     for env_index in range(2):
         seen = [step[env_index] for step in policy.tasks[:5]]
         assert seen == [EVAL_SENTENCES[task] for task in chains[env_index][1]]
-    # The results table maps these episodes back to chains 0 and 1 by their seeds.
-    eval_info = {"per_task": [{"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [5.0, 5.0]}}]}
-    table = calvin_table(eval_info, seed=1000)
-    assert table["avg_len"] == 5.0
-    assert set(table["per_task"]) == set(chains[0][1]) | set(chains[1][1])
+    # The env's own keys stay out of the policy's observation.
+    assert "observation.instruction" not in policy.keys and "observation.images.video" not in policy.keys
+    # The episodes report their chain and its completed subtasks, which eval_info.json keeps.
+    assert out["metrics"]["completed_subtasks"][:, -1].tolist() == [5.0, 5.0]
+    assert out["metrics"]["chain"][:, -1].tolist() == [0.0, 1.0]
 
 
-def test_the_env_configs_render_size_reaches_the_envs_video_frames(closing):
-    envs = CalvinEnvConfig(task="open_drawer", obs_type="state", render_size=48).create_envs(n_envs=1)
-    vec = closing(envs["calvin_tasks"][TASK_NAMES.index("open_drawer")])
-    vec.reset(seed=[0])
-    assert vec.call("render")[0].shape == (48, 48, 3)
+def test_state_only_envs_give_lerobot_eval_video_frames_at_render_size(calvin_env):
+    vec = calvin_env(CalvinEnvConfig(task="open_drawer", obs_type="state", render_size=48))
+    for episode in range(lerobot_sim.VIDEO_EPISODES + 1):
+        vec.reset(seed=[episode])
+        frame = vec.call("render")[0]
+        assert frame.shape == (48, 48, 3)
+        # The episodes lerobot-eval films show the scene; later ones are not rendered.
+        assert frame.any() == (episode < lerobot_sim.VIDEO_EPISODES)
     with pytest.raises(ConfigError, match="render_size"):
         CalvinEnvConfig(task="open_drawer", render_size=-1)
 
 
-def test_joined_state_gives_policies_the_scene_in_observation_state(closing):
+def test_camera_envs_videos_are_the_static_camera(calvin_env):
+    vec = calvin_env(CalvinEnvConfig(task="open_drawer", obs_type="pixels_agent_pos"))
+    obs, _ = vec.reset(seed=[0])
+    np.testing.assert_array_equal(vec.call("render")[0], obs["observation.images.static"][0])
+    assert "observation.images.video" not in obs
+
+
+def test_joined_state_gives_policies_the_scene_in_observation_state(calvin_env):
     config = CalvinEnvConfig(task="open_drawer", obs_type="state", joined_state=True)
     features = env_to_policy_features(config)
     assert features["observation.state"].shape == (39,) and "observation.environment_state" not in features
-    joined = closing(config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")])
-    apart = CalvinEnvConfig(task="open_drawer", obs_type="state").create_envs(n_envs=1)
-    apart = closing(apart["calvin_tasks"][TASK_NAMES.index("open_drawer")])
+    joined = calvin_env(config)
+    apart = calvin_env(CalvinEnvConfig(task="open_drawer", obs_type="state"))
     observation, _ = joined.reset(seed=[3])
     expected, _ = apart.reset(seed=[3])
-    assert set(observation) == {"agent_pos"} and joined.single_observation_space["agent_pos"].shape == (39,)
+    assert "observation.environment_state" not in observation
+    assert joined.single_observation_space["observation.state"].shape == (39,)
     np.testing.assert_array_equal(
-        observation["agent_pos"], np.concatenate([expected["agent_pos"], expected["environment_state"]], axis=1)
+        observation["observation.state"],
+        np.concatenate([expected["observation.state"], expected["observation.environment_state"]], axis=1),
     )
-    batch = preprocess_observation(observation)
-    assert batch["observation.state"].shape == (1, 39) and "observation.environment_state" not in batch
     assert joined.call("task_description") == apart.call("task_description")
 
 
-def test_all_tasks_suite_builds_one_env_per_task_with_its_instruction():
+def test_single_task_suites_build_one_env_per_task_with_its_instruction():
     assert parse_tasks("all_tasks") == TASK_NAMES
     assert parse_tasks(" open_drawer, close_drawer ") == ("open_drawer", "close_drawer")
     for bad, message in (("open_drawer,fly", "bad names: \\['fly'\\]"), ("open_drawer,open_drawer", "twice")):
         with pytest.raises(ConfigError, match=message):
             CalvinEnvConfig(task=bad)
+    listed = make_env(CalvinEnvConfig(task="open_drawer,close_drawer", obs_type="state"))
+    try:
+        assert {suite: list(tasks) for suite, tasks in listed.items()} == {
+            "open_drawer": [TASK_NAMES.index("open_drawer")],
+            "close_drawer": [TASK_NAMES.index("close_drawer")],
+        }
+    finally:
+        for tasks in listed.values():
+            for vec in tasks.values():
+                vec.close()
     config = CalvinEnvConfig(task="all_tasks", obs_type="state")
     assert config.episode_length == 360
-    envs = config.create_envs(n_envs=1)
+    envs = make_env(config, n_envs=1)
     try:
-        assert list(envs) == ["calvin_tasks"]
-        assert sorted(envs["calvin_tasks"]) == list(range(len(TASK_NAMES)))
-        for task_id, vec in envs["calvin_tasks"].items():
-            assert vec.call("task") == (TASK_NAMES[task_id],)
+        assert list(envs) == ["all_tasks"]
+        assert sorted(envs["all_tasks"]) == list(range(len(TASK_NAMES)))
         # Two seeds give two valid start states of the task; the same seed the same one.
-        vec = envs["calvin_tasks"][TASK_NAMES.index("lift_red_block_table")]
+        vec = envs["all_tasks"][TASK_NAMES.index("lift_red_block_table")]
         first, _ = vec.reset(seed=[1000])
         assert vec.call("task_description") == (EVAL_SENTENCES["lift_red_block_table"],)
         again, _ = vec.reset(seed=[1000])
         other, _ = vec.reset(seed=[1001])
-        np.testing.assert_array_equal(first["environment_state"], again["environment_state"])
-        assert not np.allclose(first["environment_state"], other["environment_state"])
+        state = "observation.environment_state"
+        np.testing.assert_array_equal(first[state], again[state])
+        assert not np.allclose(first[state], other[state])
     finally:
-        for vec in envs["calvin_tasks"].values():
+        for vec in envs["all_tasks"].values():
             vec.close()
 
 
-def test_image_goal_shows_the_task_done_and_replaces_the_instruction(closing):
+def test_image_goal_shows_the_task_done_and_replaces_the_instruction(calvin_env):
     config = CalvinEnvConfig(task="open_drawer", obs_type="pixels_static", goal_type="image")
     assert config.features["pixels/goal"].shape == (200, 200, 3)
     assert env_to_policy_features(config)["observation.images.goal"].shape == (3, 200, 200)
     assert "pixels/goal" not in CalvinEnvConfig(task="open_drawer").features_map
-    vec = closing(config.create_envs(n_envs=1)["calvin_tasks"][TASK_NAMES.index("open_drawer")])
-    obs, info = vec.reset(seed=[1000])
-    static, goal = obs["pixels"]["static"][0], obs["pixels"]["goal"][0]
+    vec = calvin_env(config)
+    obs, _ = vec.reset(seed=[1000])
+    static, goal = obs["observation.images.static"][0], obs["observation.images.goal"][0]
     assert goal.shape == (200, 200, 3) and goal.dtype == np.uint8
-    assert info["goal_reached"].tolist() == [True]
     assert vec.call("task_description") == ("",)
     changed = np.abs(goal.astype(int) - static.astype(int)).sum(-1) > 30
     assert changed.mean() > 0.05, "the goal shows the drawer open"
-    assert preprocess_observation(obs)["observation.images.goal"].shape == (1, 3, 200, 200)
     # The goal stays fixed while the robot moves.
     obs, *_ = vec.step(np.tile(STILL, (1, 1)))
-    np.testing.assert_array_equal(obs["pixels"]["goal"][0], goal)
+    np.testing.assert_array_equal(obs["observation.images.goal"][0], goal)
 
 
 def test_chain_goal_image_switches_with_the_subtask_and_is_rendered_when_it_starts(monkeypatch, closing):

@@ -11,16 +11,15 @@ from pathlib import Path
 
 import pytest
 
+from eval_infos import eval_info
+
 from mdt_jobs import ablations, evaluation, main_job
 from mdt_jobs.stage_settings import SUFFIX, settings_file
 
 # lerobot-eval's eval_info.json with one chain (one subtask done) and one single-task episode (a success).
-EVAL_INFO = {
-    "per_task": [
-        {"task_group": "calvin", "task_id": 0, "metrics": {"sum_rewards": [1.0], "successes": [True]}},
-        {"task_group": "calvin_tasks", "task_id": 0, "metrics": {"sum_rewards": [1.0], "successes": [True]}},
-    ]
-}
+EVAL_INFO = eval_info(("long_horizon", 0, [1.0]), ("all_tasks", 0, [1.0]))
+for _entry in EVAL_INFO["per_task"][1:]:
+    _entry["metrics"]["successes"] = [True]
 
 
 def flag(command: list[str], name: str) -> str:

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from eval_infos import eval_info
+
 from gym_calvin.protocol.results import (
     calvin_table,
     chain_records,
@@ -22,27 +24,7 @@ from gym_calvin.protocol.results import (
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
 
-def eval_info(*groups: tuple[str, int, list[float]]) -> dict:
-    """The shape lerobot-eval writes: per_task entries with per-episode metric lists."""
-    return {
-        "per_task": [
-            {
-                "task_group": group,
-                "task_id": task_id,
-                "metrics": {
-                    "sum_rewards": rewards,
-                    "max_rewards": [min(r, 1.0) for r in rewards],
-                    "successes": [r == 5 for r in rewards],
-                    "video_paths": [],
-                },
-            }
-            for group, task_id, rewards in groups
-        ],
-        "overall": {"avg_sum_reward": 0.0, "n_episodes": sum(len(r) for _, _, r in groups)},
-    }
-
-
-INFO = eval_info(("calvin", 0, [2.0, 3.0, 5.0, 0.0]))
+INFO = eval_info(("long_horizon", 0, [2.0, 3.0, 5.0, 0.0]))
 FOUR = [
     ("open_drawer", "turn_on_led", "lift_red_block_table", "place_in_drawer", "move_slider_left"),
     ("open_drawer", "turn_off_led", "lift_blue_block_table", "stack_block", "close_drawer"),
@@ -53,9 +35,18 @@ CHAINS = FOUR * 250  # 1000 chain indices; chain i has the names FOUR[i % 4]
 
 
 def test_episodes_map_to_chains_by_seed():
-    # Default seed 1000: episode i ran chain i; another seed shifts and wraps around 1000.
+    # Seed 1000: episode i ran chain i; another seed shifts and wraps around 1000.
     assert chain_records(INFO) == [(0, 2), (1, 3), (2, 5), (3, 0)]
-    assert chain_records(INFO, seed=1998) == [(998, 2), (999, 3), (0, 5), (1, 0)]
+    shifted = eval_info(("long_horizon", 0, [2.0, 3.0, 5.0, 0.0]), seed=1998)
+    assert chain_records(shifted) == [(998, 2), (999, 3), (0, 5), (1, 0)]
+    # Without a seed the chain metric says which chain ran; a seed and a chain that disagree are refused.
+    for episode in shifted["per_task"][0]["metrics"]["per_episode"]:
+        episode["seed"] = None
+    assert chain_records(shifted) == [(998, 2), (999, 3), (0, 5), (1, 0)]
+    wrong = eval_info(("long_horizon", 0, [2.0]))
+    wrong["per_task"][0]["metrics"]["per_episode"][0]["metrics"]["chain"] = 7.0
+    with pytest.raises(ValueError, match="ran chain 7, but its seed 1000 gives chain 0"):
+        chain_records(wrong)
 
 
 def test_success_rates_and_average_length():
@@ -81,7 +72,7 @@ def test_per_task_rates_count_attempts_up_to_the_first_failure():
 
 def test_per_task_rates_follow_the_seed():
     # With seed 1001 the same four results belong to chains 1, 2, 3, 0.
-    rates = calvin_table(INFO, seed=1001, chains=CHAINS)["per_task"]
+    rates = calvin_table(eval_info(("long_horizon", 0, [2.0, 3.0, 5.0, 0.0]), seed=1001), chains=CHAINS)["per_task"]
     assert rates["turn_off_led"] == {"attempts": 1, "successes": 1, "rate": 1.0}  # chain 1 completed 2
     assert rates["lift_blue_block_table"] == {"attempts": 1, "successes": 0, "rate": 0.0}
     assert rates["lift_blue_block_slider"] == {"attempts": 1, "successes": 0, "rate": 0.0}  # chain 2 completed 3
@@ -92,16 +83,26 @@ def test_per_task_rates_follow_the_seed():
 def test_bad_input():
     with pytest.raises(ValueError, match="suites present: \\['other'\\]"):
         chain_records(eval_info(("other", 0, [1.0])))
-    with pytest.raises(ValueError, match="sum reward 2.5"):
-        chain_records(eval_info(("calvin", 0, [2.5])))
-    with pytest.raises(ValueError, match="sum reward 6.0"):
-        chain_records(eval_info(("calvin", 0, [6.0])))
+    with pytest.raises(ValueError, match="completed 2.5 subtasks"):
+        chain_records(eval_info(("long_horizon", 0, [2.5])))
+    with pytest.raises(ValueError, match="completed 6.0 subtasks"):
+        chain_records(eval_info(("long_horizon", 0, [6.0])))
     with pytest.raises(ValueError, match="per_task"):
         chain_records({"overall": {}})
+    old = eval_info(("long_horizon", 0, [1.0]))
+    del old["per_task"][0]["metrics"]["per_episode"]
+    with pytest.raises(ValueError, match="no per_episode list: eval_info.json from LeRobot 0.7"):
+        chain_records(old)
+    other_env = eval_info(("long_horizon", 0, [1.0]))
+    other_env["per_task"][0]["metrics"]["per_episode"][0]["metrics"] = {}
+    with pytest.raises(ValueError, match="no metrics.completed_subtasks"):
+        chain_records(other_env)
     with pytest.raises(ValueError, match="chain indices \\[1, 2, 3\\]"):
         calvin_table(INFO, chains=FOUR[:1])
     with pytest.raises(ValueError, match="task_id 34"):
-        task_suite_table(eval_info(("calvin_tasks", 34, [1.0])))
+        task_suite_table(eval_info(("all_tasks", 34, [1.0])))
+    with pytest.raises(ValueError, match="task_id 1 of suite 'open_drawer'"):
+        task_suite_table(eval_info(("open_drawer", 1, [1.0])))
 
 
 def test_format_table_is_markdown_with_the_numbers():
@@ -115,7 +116,7 @@ def test_format_table_is_markdown_with_the_numbers():
 def tasks_info() -> dict:
     """A single-task suite run: open_drawer 2 of 2, close_drawer 0 of 2, lift_red_block_table 1 of 2."""
     ids = [TASK_NAMES.index(name) for name in ("open_drawer", "close_drawer", "lift_red_block_table")]
-    info = eval_info(*(("calvin_tasks", task_id, [0.0, 0.0]) for task_id in ids))
+    info = eval_info(*(("all_tasks", task_id, [0.0, 0.0]) for task_id in ids))
     for entry, successes in zip(info["per_task"], ([True, True], [False, False], [False, True]), strict=True):
         entry["metrics"]["successes"] = successes
     return info
@@ -129,6 +130,11 @@ def test_task_suite_table_names_tasks_by_id_and_averages_over_tasks():
     assert table["n_tasks"] == 3 and table["mean_rate"] == pytest.approx(0.5)
     lines = format_task_table(table).splitlines()
     assert "| open_drawer | 100.0% | 2 |" in lines and lines[-1] == "| mean over 3 tasks | 50.0% | |"
+    # A comma-separated --env.task gives a suite per task, named after it: the same table.
+    by_name = tasks_info()
+    for entry in by_name["per_task"]:
+        entry["task_group"] = TASK_NAMES[entry["task_id"]]
+    assert task_suite_table(by_name) == table
 
 
 def test_cli_prints_the_task_table_and_writes_a_png(tmp_path, capsys):
@@ -140,36 +146,45 @@ def test_cli_prints_the_task_table_and_writes_a_png(tmp_path, capsys):
     assert "| close_drawer | 0.0% | 2 |" in out and str(plot) in out
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     path.write_text(json.dumps(eval_info(("other", 0, [1.0]))))
-    with pytest.raises(ValueError, match="'calvin' or 'calvin_tasks'"):
+    with pytest.raises(SystemExit):
         main([str(path)])
+    assert "error: eval_info has no 'long_horizon' or single-task per_task entries" in capsys.readouterr().err
+
+
+def test_cli_names_a_missing_file_without_a_traceback(tmp_path):
+    command = [sys.executable, "-m", "gym_calvin.protocol.results", str(tmp_path / "missing.json")]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "missing.json: no such file" in out.stderr
+
+
+def chains(seed: int, rewards: list[float]) -> dict:
+    return eval_info(("long_horizon", 0, rewards), seed=seed)
 
 
 def test_shards_of_the_chains_merge_into_one_table():
-    first, second = eval_info(("calvin", 0, [2.0, 3.0])), eval_info(("calvin", 0, [5.0, 0.0]))
-    merged = merged_chain_records([(second, 1002), (first, 1000)])
+    first, second = chains(1000, [2.0, 3.0]), chains(1002, [5.0, 0.0])
+    merged = merged_chain_records([second, first])
     assert sorted(merged) == [(0, 2), (1, 3), (2, 5), (3, 0)]
-    assert sorted(merged) == sorted(chain_records(INFO, seed=1000))  # the same as one run of all four
-    wrapped = merged_chain_records([(first, 1998), (second, 2000)])  # chains 998, 999, then 0, 1
+    assert sorted(merged) == sorted(chain_records(INFO))  # the same as one run of all four
+    wrapped = merged_chain_records([chains(1998, [2.0, 3.0]), chains(2000, [5.0, 0.0])])  # 998, 999, then 0, 1
     assert sorted(index for index, _ in wrapped) == [0, 1, 998, 999]
 
 
 def test_overlapping_or_missing_shards_are_refused():
-    shard = eval_info(("calvin", 0, [2.0, 3.0]))
     with pytest.raises(ValueError, match="chain 1 is in shard 0 and in shard 1: the shards overlap"):
-        merged_chain_records([(shard, 1000), (shard, 1001)])
+        merged_chain_records([chains(1000, [2.0, 3.0]), chains(1001, [2.0, 3.0])])
     with pytest.raises(ValueError, match="leave 2 chains out.*chains 2, 3"):
-        merged_chain_records([(shard, 1000), (shard, 1004)])
+        merged_chain_records([chains(1000, [2.0, 3.0]), chains(1004, [2.0, 3.0])])
 
 
-def test_cli_merges_shards_and_needs_a_seed_per_file(tmp_path, capsys):
+def test_cli_merges_shards(tmp_path, capsys):
     paths = []
-    for i, rewards in enumerate(([2.0, 3.0], [5.0, 0.0])):
-        paths.append(tmp_path / f"shard{i}.json")
-        paths[-1].write_text(json.dumps(eval_info(("calvin", 0, rewards))))
-    main([str(p) for p in paths] + ["--seed", "1000", "1002"])
+    for seed, rewards in ((1000, [2.0, 3.0]), (1002, [5.0, 0.0])):
+        paths.append(tmp_path / f"shard{seed}.json")
+        paths[-1].write_text(json.dumps(chains(seed, rewards)))
+    main([str(p) for p in paths])
     assert "| 4 | 75.0% |" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        main([str(p) for p in paths] + ["--seed", "1000"])
 
 
 def test_cli_ends_quietly_when_its_reader_stops_early(tmp_path):

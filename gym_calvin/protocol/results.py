@@ -1,25 +1,24 @@
-"""CALVIN's results tables from lerobot-eval's `eval_info.json`.
+"""CALVIN's results tables from lerobot-eval's `eval_info.json` (LeRobot 0.7).
 
-Long-horizon run (suite "calvin"): the chain env gives reward +1 per completed subtask, so an
-episode's sum reward is the number of subtasks its chain completed before the first failure (0-5).
-From those CALVIN reports SR(k), the fraction of chains with at least k completed subtasks, and
-the average length, their mean. Per-task rates need each episode's chain: lerobot-eval 0.6.1's
-eval_info.json keeps no seeds, but it seeds episode i of every task with `--seed` + i, and the
-env runs chain `seed % 1000` (`gym_calvin.protocol.chains.chain_index`), so pass the eval's `--seed` (default
-1000, as lerobot-eval's). A subtask is attempted when every earlier one in its chain succeeded,
+Long-horizon run (suite "long_horizon"): each episode's `metrics` hold its chain's completed
+subtasks (`completed_subtasks`, 0-5, the subtasks done before the first failure) and its chain
+index (`chain`), and its `seed` gives the chain too: episode i of lerobot-eval runs with seed
+`--seed + i`, and the env runs chain `seed % 1000` (`gym_calvin.protocol.chains.chain_index`). From
+those CALVIN reports SR(k), the fraction of chains with at least k completed subtasks, and the
+average length, their mean. A subtask is attempted when every earlier one in its chain succeeded,
 and succeeds when the chain got past it.
 
-Single-task run (suite "calvin_tasks"): task_id is the index in `TASK_NAMES`; the table gives each
-task's success rate and their mean. Image-goal runs flag unreached goal images only in the env's
-info (`goal_reached`), which eval_info.json does not keep.
+Single-task runs (suite "all_tasks", or a suite per task named after it): task_id is the index in
+`TASK_NAMES`; the table gives each task's success rate and their mean. Image-goal runs flag unreached
+goal images only in the env's info (`goal_reached`), which eval_info.json does not keep.
 
-    python -m gym_calvin.protocol.results outputs/eval/eval_info.json [--seed 1000] [--plot sr.png]
+    python -m gym_calvin.protocol.results outputs/eval/eval_info.json [--plot sr.png]
 
 Chains evaluated in shards (`--seed=1000 --eval.n_episodes=250` on one machine, `--seed=1250` on the
-next, ...) merge into one table: pass every shard's eval_info.json and its seed, in the same order;
-chains evaluated twice, or missing between the shards, are refused.
+next, ...) merge into one table: pass every shard's eval_info.json; chains evaluated twice, or missing
+between the shards, are refused.
 
-    python -m gym_calvin.protocol.results s0/eval_info.json s1/eval_info.json --seed 1000 1250
+    python -m gym_calvin.protocol.results s0/eval_info.json s1/eval_info.json
 """
 
 from __future__ import annotations
@@ -32,59 +31,90 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from gym_calvin.protocol.chains import CHAIN_LENGTH, NUM_EVAL_CHAINS, chain_index, get_sequences
+from gym_calvin.protocol.chains import CHAIN_LENGTH, LONG_HORIZON, NUM_EVAL_CHAINS, chain_index, get_sequences
 from gym_calvin.protocol.task_specs import TASK_NAMES
 
-# lerobot-eval groups eval_info.json's per_task entries by the env config's suite names.
-CHAIN_SUITE = "calvin"
-TASK_SUITE = "calvin_tasks"
+# lerobot-eval groups eval_info.json's per_task entries by suite: the parts of --env.task.
+CHAIN_SUITE = LONG_HORIZON
+ALL_TASKS_SUITE = "all_tasks"
+TASK_SUITES = (ALL_TASKS_SUITE, *TASK_NAMES)
 DEFAULT_SEED = 1000  # lerobot-eval's default --seed
+COMPLETED = "completed_subtasks"  # the episode metrics the env reports (gym_calvin.lerobot_sim)
+CHAIN = "chain"
 
 
-def _entries(eval_info: dict, suite: str) -> list[dict]:
-    """`per_task` entries of `suite`, in task_id order."""
+def _entries(eval_info: dict, suites: Iterable[str]) -> list[dict]:
+    """`per_task` entries of the given suites, in (suite, task_id) order."""
     if "per_task" not in eval_info:
         raise ValueError("eval_info has no 'per_task' list; pass the dict lerobot-eval writes to eval_info.json")
-    entries = [e for e in eval_info["per_task"] if e["task_group"] == suite]
+    suites = set(suites)
+    entries = [e for e in eval_info["per_task"] if e["task_group"] in suites]
     if not entries:
         groups = sorted({e["task_group"] for e in eval_info["per_task"]})
-        raise ValueError(f"no per_task entries for suite {suite!r}; suites present: {groups}")
-    return sorted(entries, key=lambda e: e["task_id"])
+        raise ValueError(f"no per_task entries for suites {sorted(suites)[:3]}...; suites present: {groups}")
+    return sorted(entries, key=lambda e: (e["task_group"], e["task_id"]))
 
 
-def chain_records(eval_info: dict, seed: int = DEFAULT_SEED) -> list[tuple[int, int]]:
-    """(chain index, completed subtasks) per episode of the "calvin" suite; episode i ran with
-    seed `seed + i`."""
+def _episodes(entry: dict) -> list[dict]:
+    episodes = entry["metrics"].get("per_episode")
+    if episodes is None:
+        raise ValueError(
+            f"{entry['task_group']}/{entry['task_id']} has no per_episode list: eval_info.json from LeRobot 0.7 or "
+            "newer keeps each episode's seed and metrics, which CALVIN's table needs"
+        )
+    return episodes
+
+
+def episode_record(episode: dict, where: str) -> tuple[int, int]:
+    """(chain index, completed subtasks) of one per_episode entry of a chain run."""
+    metrics = episode.get("metrics") or {}
+    if COMPLETED not in metrics:
+        raise ValueError(f"{where} has no metrics.{COMPLETED}: was it evaluated with --env.type=calvin?")
+    completed = round(metrics[COMPLETED])
+    if abs(metrics[COMPLETED] - completed) > 1e-6 or not 0 <= completed <= CHAIN_LENGTH:
+        raise ValueError(f"{where} completed {metrics[COMPLETED]} subtasks; a chain has 0..{CHAIN_LENGTH}")
+    seed = episode.get("seed")
+    chain = None if seed is None else chain_index(seed)
+    if CHAIN in metrics:
+        if chain is not None and round(metrics[CHAIN]) != chain:
+            raise ValueError(f"{where} ran chain {metrics[CHAIN]:.0f}, but its seed {seed} gives chain {chain}")
+        chain = round(metrics[CHAIN])
+    if chain is None:
+        raise ValueError(f"{where} has neither a seed nor metrics.{CHAIN}: its chain is unknown")
+    return chain, completed
+
+
+def chain_records(eval_info: dict) -> list[tuple[int, int]]:
+    """(chain index, completed subtasks) per episode of the "long_horizon" suite."""
     records = []
-    for entry in _entries(eval_info, CHAIN_SUITE):
-        for episode, reward in enumerate(entry["metrics"]["sum_rewards"]):
-            completed = round(reward)
-            if abs(reward - completed) > 1e-6 or not 0 <= completed <= CHAIN_LENGTH:
-                raise ValueError(
-                    f"episode {episode} of {entry['task_group']}/{entry['task_id']} has sum reward {reward}; "
-                    f"a chain episode's sum reward is its number of completed subtasks, 0..{CHAIN_LENGTH}"
-                )
-            records.append((chain_index(seed + episode), completed))
+    for entry in _entries(eval_info, [CHAIN_SUITE]):
+        for episode in _episodes(entry):
+            where = f"episode {episode.get('episode_ix')} of {entry['task_group']}/{entry['task_id']}"
+            records.append(episode_record(episode, where))
     return records
 
 
-def merged_chain_records(shards: Sequence[tuple[dict, int]]) -> list[tuple[int, int]]:
-    """`chain_records` of several lerobot-eval runs of the chains, given as (eval_info, seed) pairs,
-    as one run's. The shards must cover a contiguous run of chains (modulo 1000) once each."""
+def merged_chain_records(shards: Sequence[dict]) -> list[tuple[int, int]]:
+    """`chain_records` of several lerobot-eval runs of the chains, as one run's. The shards must cover
+    a contiguous run of chains (modulo 1000) once each."""
     if not shards:
         raise ValueError("no eval_info shards to merge")
     records: list[tuple[int, int]] = []
     shard_of: dict[int, int] = {}
-    for shard, (eval_info, seed) in enumerate(shards):
-        for index, completed in chain_records(eval_info, seed):
+    first: int | None = None
+    for shard, eval_info in enumerate(shards):
+        for index, completed in chain_records(eval_info):
             if index in shard_of:
                 raise ValueError(
                     f"chain {index} is in shard {shard_of[index]} and in shard {shard}: the shards overlap "
                     "(check each shard's --seed and --eval.n_episodes)"
                 )
+            first = index if first is None else first
             shard_of[index] = shard
             records.append((index, completed))
-    start = chain_index(min(seed for _, seed in shards))
+    # The run starts at the first chain of a shard that no other chain of the run precedes.
+    starts = [index for index in shard_of if (index - 1) % NUM_EVAL_CHAINS not in shard_of]
+    start = min(starts) if starts else first
     covered = {(index - start) % NUM_EVAL_CHAINS for index in shard_of}
     missing = sorted((start + k) % NUM_EVAL_CHAINS for k in range(len(shard_of)) if k not in covered)
     if missing:
@@ -129,11 +159,11 @@ def per_task_success(records: Iterable[tuple[Sequence[str], int]]) -> dict[str, 
     }
 
 
-def calvin_table(eval_info: dict, seed: int = DEFAULT_SEED, chains: Sequence[Sequence[str]] | None = None) -> dict:
+def calvin_table(eval_info: dict, chains: Sequence[Sequence[str]] | None = None) -> dict:
     """CALVIN's table: n_chains, success_rates (SR 1..5), avg_len and per_task.
 
     `chains` gives the task names of each chain index (default: CALVIN's 1000 evaluation chains)."""
-    return records_table(chain_records(eval_info, seed), chains)
+    return records_table(chain_records(eval_info), chains)
 
 
 def records_table(records: Sequence[tuple[int, int]], chains: Sequence[Sequence[str]] | None = None) -> dict:
@@ -156,12 +186,12 @@ def records_table(records: Sequence[tuple[int, int]], chains: Sequence[Sequence[
 def task_suite_table(eval_info: dict) -> dict:
     """Single-task run: per task (by name) episodes, successes and rate; `mean_rate` over tasks."""
     per_task = {}
-    for entry in _entries(eval_info, TASK_SUITE):
-        task_id = entry["task_id"]
-        if not 0 <= task_id < len(TASK_NAMES):
-            raise ValueError(
-                f"task_id {task_id} of suite {TASK_SUITE!r} is not an index of the {len(TASK_NAMES)} tasks"
-            )
+    for entry in _entries(eval_info, TASK_SUITES):
+        suite, task_id = entry["task_group"], entry["task_id"]
+        if not 0 <= task_id < len(TASK_NAMES) or suite not in (ALL_TASKS_SUITE, TASK_NAMES[task_id]):
+            raise ValueError(f"task_id {task_id} of suite {suite!r} is not the index of one of the {len(TASK_NAMES)} tasks")
+        if TASK_NAMES[task_id] in per_task:
+            raise ValueError(f"task {TASK_NAMES[task_id]} is evaluated twice in one eval_info")
         successes = [bool(s) for s in entry["metrics"]["successes"]]
         if not successes:
             raise ValueError(f"task {TASK_NAMES[task_id]} has no episodes")
@@ -231,43 +261,47 @@ def plot_table(table: dict, path: str | Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def read_eval_info(path: Path) -> dict:
+    """An eval_info.json, or an error naming the file and what is wrong with it."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file (pass the eval_info.json that lerobot-eval wrote)") from None
+    except (OSError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path}: not a readable eval_info.json ({error})") from None
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="CALVIN's results tables from lerobot-eval's eval_info.json")
     parser.add_argument("eval_info", type=Path, nargs="+", help="eval_info.json, or one per shard of the chains")
-    parser.add_argument(
-        "--seed",
-        type=int,
-        nargs="+",
-        default=[DEFAULT_SEED],
-        help="the --seed lerobot-eval ran with (episode i ran chain (seed + i) %% 1000), one per eval_info; "
-        "default 1000",
-    )
     parser.add_argument("--plot", type=Path, help="also write a bar plot PNG here")
     args = parser.parse_args(argv)
-    if len(args.seed) != len(args.eval_info):
-        parser.error(f"{len(args.eval_info)} eval_info files need as many --seed values, got {len(args.seed)}")
-    infos = [json.loads(path.read_text()) for path in args.eval_info]
-    suites = {entry["task_group"] for info in infos for entry in info.get("per_task", [])}
-    if len(infos) > 1 and suites != {CHAIN_SUITE}:
-        parser.error("only runs of the chains (--env.task=long_horizon) merge into one table")
-    eval_info = infos[0]
-    if CHAIN_SUITE in suites:
-        if len(infos) == 1:
-            table = calvin_table(eval_info, seed=args.seed[0])
-        else:
-            table = records_table(merged_chain_records(list(zip(infos, args.seed, strict=True))))
-        print(format_table(table))
-    elif TASK_SUITE in suites:
-        table = task_suite_table(eval_info)
-        print(format_task_table(table))
-    else:
-        raise ValueError(
-            f"eval_info has no {CHAIN_SUITE!r} or {TASK_SUITE!r} per_task entries (suites present: {sorted(suites)}); "
-            "pass the eval_info.json of a lerobot-eval run with --env.type=calvin"
-        )
+    try:
+        infos = [read_eval_info(path) for path in args.eval_info]
+        table, text = _table(infos)
+    except ValueError as error:
+        parser.exit(2, f"error: {error}\n")
+    print(text)
     if args.plot is not None:
         plot_table(table, args.plot)
         print(f"plot written to {args.plot}")
+
+
+def _table(infos: Sequence[dict]) -> tuple[dict, str]:
+    """The table of one eval_info (chains or single tasks), or of the chain shards, and its markdown."""
+    suites = {entry["task_group"] for info in infos for entry in info.get("per_task", [])}
+    if len(infos) > 1 and suites != {CHAIN_SUITE}:
+        raise ValueError("only runs of the chains (--env.task=long_horizon) merge into one table")
+    if CHAIN_SUITE in suites:
+        table = calvin_table(infos[0]) if len(infos) == 1 else records_table(merged_chain_records(infos))
+        return table, format_table(table)
+    if suites & set(TASK_SUITES):
+        table = task_suite_table(infos[0])
+        return table, format_task_table(table)
+    raise ValueError(
+        f"eval_info has no {CHAIN_SUITE!r} or single-task per_task entries (suites present: {sorted(suites)}); "
+        "pass the eval_info.json of a lerobot-eval run with --env.type=calvin"
+    )
 
 
 def run_cli() -> None:
