@@ -4,7 +4,8 @@
 # `import lerobot_mdt` fails and neither open_clip_torch nor transformers is there; LeRobot's plugin
 # discovery finds env type `calvin`; the env's own command writes play data; stock `lerobot-train`
 # trains LeRobot's ACT on it (state observations) with evaluation during training; `lerobot-eval`
-# runs CALVIN's chains and `python -m gym_calvin.protocol.results` prints CALVIN's table. Last, the
+# runs CALVIN's chains and `python -m gym_calvin.protocol.results` prints CALVIN's table, and with the
+# cameras writes the episode's video. Last, the
 # MDT wheel goes into the same venv and `lerobot_mdt` imports. Prints each wheel's size, install
 # time and distribution count (BENCHMARKS.md). Usage: bash scripts/check_env_distribution.sh [WORKDIR]
 set -euo pipefail
@@ -87,7 +88,7 @@ step "stock lerobot-train: ACT on the state, evaluated on a single task during t
   --policy.n_encoder_layers=1 --policy.n_decoder_layers=1 --policy.use_vae=false \
   --dataset.repo_id=local/calvin_play --dataset.root="$work/play" --env.type=calvin --env.obs_type=state \
   --env.task=open_drawer --eval.n_episodes=2 --eval.batch_size=2 --steps=300 --batch_size=16 \
-  --env_eval_freq=300 --save_freq=300 --log_freq=100 --num_workers=0 --wandb.enable=false \
+  --env_eval_freq=300 --save_freq=300 --log_freq=100 --num_workers=0 --trackio.enable=false \
   --output_dir="$work/train" --job_name=act_calvin >"$work/train.log" 2>&1 || {
   tail -n 40 "$work/train.log"
   exit 1
@@ -102,6 +103,15 @@ step "stock lerobot-eval on CALVIN's chains, then CALVIN's table"
   exit 1
 }
 "$venv/python" -m gym_calvin.protocol.results "$work/eval/eval_info.json"
+
+step "stock lerobot-eval with the cameras: the episode's video"
+"$venv/lerobot-eval" --policy.path="$work/train/checkpoints/last/pretrained_model" --policy.device=cpu \
+  --env.type=calvin --env.task=open_drawer --env.obs_type=pixels_agent_pos --eval.n_episodes=1 \
+  --eval.max_episode_steps=20 --output_dir="$work/eval_cameras" >"$work/eval_cameras.log" 2>&1 || {
+  tail -n 40 "$work/eval_cameras.log"
+  exit 1
+}
+ls "$work"/eval_cameras/videos/*/*.mp4
 
 step "the MDT wheel on top"
 cd "$repo"

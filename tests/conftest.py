@@ -46,3 +46,17 @@ def calvin_env(closing):
         return closing(make_task_env(config, suite, task_id, n_envs=n_envs, use_async_envs=use_async_envs))
 
     return make
+
+
+@pytest.fixture(scope="session")
+def tiny_mdt_checkpoint(tmp_path_factory):
+    """A saved tiny random MDT of the cpu preset (state and scene state in, CALVIN's 7 actions out), with its
+    processors, as `lerobot-eval --policy.path` loads it."""
+    from policy_helpers import tiny_policy
+
+    path = tmp_path_factory.mktemp("tiny_mdt") / "pretrained_model"
+    policy, pre, post = tiny_policy("cpu")
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path

@@ -238,3 +238,28 @@ def test_gym_make_with_image_goals_wraps_the_env(closing):
     assert isinstance(env.unwrapped, CalvinEnv) and env.unwrapped.goal_type == "language"
     assert set(env.observation_space["pixels"].spaces) == {"goal"}
     assert env.get_wrapper_attr("task_description") == ""
+
+
+@pytest.mark.slow
+def test_lerobot_eval_names_a_checkpoint_that_does_not_fit_the_env(tiny_mdt_checkpoint, tmp_path):
+    """LeRobot's validate_checkpoint admits our checkpoints on our env's descriptor (the served-env test runs one)
+    and names the feature when they do not fit: this one reads CALVIN's 15-value robot_obs, not the 39 of joined_state."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    command = [
+        str(Path(sys.executable).parent / "lerobot-eval"),
+        f"--policy.path={tiny_mdt_checkpoint}",
+        "--env.type=calvin",
+        "--env.task=open_drawer",
+        "--env.obs_type=state",
+        "--env.joined_state=true",
+        "--eval.n_episodes=1",
+        f"--output_dir={tmp_path / 'eval'}",
+    ]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert run.returncode != 0
+    assert "Checkpoint feature shape mismatch for observation.state: expected (15,), got (39,)" in run.stderr, (
+        run.stderr[-3000:]
+    )
