@@ -21,7 +21,7 @@ find_python312() {
       return
     fi
   done
-  echo "error: LeRobot 0.6 needs Python 3.12; install it (e.g. 'pyenv install 3.12') and re-run" >&2
+  echo "error: LeRobot 0.7 needs Python 3.12; install it (e.g. 'pyenv install 3.12') and re-run" >&2
   exit 1
 }
 

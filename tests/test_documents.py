@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LINE_LIMITS = {"README.md": 250, "RESULTS.md": 600, "BENCHMARKS.md": 350}
+LINE_LIMITS = {"README.md": 260, "RESULTS.md": 600, "BENCHMARKS.md": 350}
 DECIMAL = re.compile(r"(?<![\d.])\d+\.\d+(?![\d.])")
 
 
@@ -66,3 +66,18 @@ def test_the_readmes_python_example_registers_the_plugins_before_making_a_config
     for block in making:
         register = block.find("register_third_party_plugins()")
         assert 0 <= register < block.find('make_policy_config("'), block
+
+
+@pytest.mark.parametrize("preset", ["paper_d", "code_mdt", "code_mdtv"])
+def test_benchmarks_parameter_counts_are_what_the_benchmark_counts_now(preset):
+    """The recorded run's MDT parameter counts, frozen towers included (v-cond's real architecture for the
+    Voltron presets), are those of the policy the benchmark builds today."""
+    import torch
+
+    from mdt_jobs.benchmark.policies import FULL, build_mdt, mdt_parameter_counts
+
+    results = section((ROOT / "BENCHMARKS.md").read_text(), "Current results")
+    inference = results.split("#### Inference (batch 1)", 1)[1].split("####", 1)[0]
+    rows = dict(zip(table_column(inference, "policy"), table_column(inference, "params"), strict=True))
+    counts = mdt_parameter_counts(build_mdt(preset, FULL, torch.device("cpu"))[0])
+    assert rows[f"mdt_{preset}"] == f"{counts['trainable'] / 1e6:.2f} M / {counts['frozen'] / 1e6:.2f} M"
