@@ -23,7 +23,6 @@ import importlib.util
 
 import gymnasium as gym
 import numpy as np
-import pybullet
 from gymnasium import spaces
 
 from gym_calvin.episodes import make_episode
@@ -32,6 +31,7 @@ from gym_calvin.protocol.chains import LONG_HORIZON, SymbolicState
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.sim.action_modes import ACTION_DIM, get_action_mode
 from gym_calvin.sim.assets import BLOCK_HEIGHT, SCENES
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, resolve_checkout_path
 from gym_calvin.sim.calvin_scene import CalvinPanda, load_calvin_tabletop
 from gym_calvin.sim.camera import STATIC_CAMERA, FixedCamera, camera_image, camera_settings

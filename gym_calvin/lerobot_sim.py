@@ -149,9 +149,7 @@ class LeRobotCalvinEnv(gym.Wrapper):
         return {**info, "metrics": metrics}
 
 
-def make_env(
-    task: str, gym_kwargs: dict, state_layout: str, joined_state: bool, disable_env_checker: bool
-) -> gym.Env:
+def make_env(task: str, gym_kwargs: dict, state_layout: str, joined_state: bool, disable_env_checker: bool) -> gym.Env:
     """One env of CALVIN `task` (long_horizon or a task name) as LeRobot reads it."""
     env = gym.make(gym_id(task), disable_env_checker=disable_env_checker, **gym_kwargs)
     return LeRobotCalvinEnv(wrap_state(env, state_layout, joined_state))

@@ -14,7 +14,6 @@ LeRobot's `lerobot-env-server` itself does not load plugins, so it cannot serve
 LeRobot's `remote` extra (`pip install 'lerobot_env_calvin[server]'`).
 """
 
-
 import signal
 import threading
 from dataclasses import dataclass, field

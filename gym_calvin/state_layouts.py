@@ -10,7 +10,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from gym_calvin.env import ROBOT_OBS_DIM
 from gym_calvin.sim.scene_obs import SCENE_OBS_DIM
 
 ROBOT_OBS = "robot_obs"
@@ -33,6 +32,9 @@ def check_state_layout(state_layout: str, joined_state: bool) -> None:
 
 def state_dim(state_layout: str, joined_state: bool) -> int:
     """The length of `agent_pos` in this layout."""
+    # Imported here: the hub layouts' writer uses `collision_code_state` without the simulator.
+    from gym_calvin.env import ROBOT_OBS_DIM
+
     if state_layout == COLLISION_CODE:
         return COLLISION_CODE_DIM
     return ROBOT_OBS_DIM + SCENE_OBS_DIM if joined_state else ROBOT_OBS_DIM

@@ -38,6 +38,16 @@ def goal_key(feature_key: str) -> str:
     return GOAL_PREFIX + module_name(feature_key)
 
 
+def batch_rows(batch: dict) -> tuple[int, torch.device]:
+    """The number of samples in `batch` and their device, read from an observation: LeRobot's preprocessor
+    gives one sample's observations a batch dimension but leaves an action chunk it carries (a dataset item
+    read with delta_timestamps: (chunk_size, action_dim)) as it is."""
+    for key, value in batch.items():
+        if key.startswith("observation.") and isinstance(value, Tensor) and value.ndim > 0:
+            return value.shape[0], value.device
+    raise ValueError(f"an MDT batch needs an observation.* tensor; this one has {sorted(batch)}")
+
+
 def select_rows(batch: dict, mask: Tensor) -> dict:
     """The batch restricted to the rows where mask is True (tensors and per-sample lists alike)."""
     n = mask.shape[0]

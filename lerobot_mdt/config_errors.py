@@ -3,7 +3,9 @@
 draccus builds `--policy.*` configs for `lerobot-train` and `lerobot-eval`; when a config's checks raise
 a ValueError or TypeError while it is instantiated, draccus reports only "Couldn't instantiate class"
 and loses the reason. `config_errors` turns those two into a `ConfigError`, an exception draccus passes
-through with its message (e.g. the unknown preset and the valid ones).
+through with its message (e.g. the unknown preset and the valid ones). A setting refused later, when
+the trainer reads the dataset (`dataset_keys`), is a `ConfigError` too, and `python -m lerobot_mdt.train`
+prints a `ConfigError`'s message alone (`error: ...`) rather than a traceback.
 """
 
 from __future__ import annotations

@@ -83,6 +83,8 @@ class MDTConfig(PreTrainedConfig):
     One dataclass with every setting a named field (LeRobot's draccus CLI sets them), as LeRobot's
     in-tree policy configs are, so it is longer than our other classes."""
 
+    # The variant whose values fill the fields left unset: paper_d, paper_abcd, code_mdt, code_mdtv, cpu,
+    # cpu_image (lerobot_mdt/presets.py; README.md, "Presets").
     preset: str = "paper_d"
 
     # Inputs / outputs. docs/mdt.md: one frame per camera (no history), a chunk of 10 actions,
@@ -147,7 +149,9 @@ class MDTConfig(PreTrainedConfig):
     gripper_shift_pad: int = 4  # docs/mdt.md: gripper camera
     resnet_group_size: int = 16  # docs/mdt.md: GroupNorm with C/16 groups
     # Local Voltron v-cond weights as a timm ViT state dict (`python -m lerobot_mdt.voltron_weights` writes
-    # them from the authors' release); "random" builds a random frozen tower (tests, parameter counts).
+    # them from the authors' release); None: that release, downloaded and converted into a cache when the
+    # tower is first built (lerobot_mdt/voltron_weights.py, VOLTRON_CACHE_DIR); "random" builds a random
+    # frozen tower (tests, parameter counts). A saved checkpoint holds the tower's weights and reads neither.
     voltron_path: str | None = None
     voltron_dim: int = 384  # docs/mdt.md: v-cond ViT-S width; 768 builds v-cond-base (ViT-B)
     # Tokens per camera after our resampler (one learned-query attention pooling per camera); the
@@ -183,7 +187,8 @@ class MDTConfig(PreTrainedConfig):
     karras_rho: float = KARRAS_RHO  # used by noise_schedule="karras"
     ancestral_eta: float = 1.0  # k-diffusion's default; used by sampler="euler_ancestral"
 
-    # EMA of the weights (docs/mdt.md: decay 1 - (1 + step)^(-2/3), capped at 0.9999).
+    # MDT's EMA of the trained network (docs/mdt.md, "EMA"): decay 1 - (1 + step)^(-ema_power), capped at
+    # ema_max_decay; acting in eval mode uses it. use_ema=false leaves averaging to lerobot-train's --ema.*.
     use_ema: bool = True
     ema_power: float = 2.0 / 3.0
     ema_max_decay: float = 0.9999
@@ -285,6 +290,8 @@ class MDTConfig(PreTrainedConfig):
             raise ValueError(f"n_action_steps ({self.n_action_steps}) must be in [1, chunk_size={self.chunk_size}]")
         if self.n_obs_steps != 1:
             raise ValueError("MDT uses one observation frame per camera (n_obs_steps must be 1)")
+        if self.ema_power <= 0:
+            raise ValueError(f"ema_power ({self.ema_power}) must be > 0, so that the EMA's decay rises toward 1")
         if self.num_inference_steps < 1:
             raise ValueError("num_inference_steps must be >= 1")
         if not 0 < self.sigma_min < self.sigma_max:
@@ -294,27 +301,13 @@ class MDTConfig(PreTrainedConfig):
                 "goal_image_encoder='resnet18' encodes goal images with the static camera's ResNet-18, so it "
                 f"needs vision_encoder='resnet18' (got {self.vision_encoder!r}); use goal_image_encoder='clip'"
             )
-        if self.image_goal_fraction < 1 and self.goal_modalities == "language_only":
-            logging.warning(
-                "MDTConfig: image_goal_fraction=%s has no effect with goal_modalities='language_only' (no "
-                "image-goal pass)",
-                self.image_goal_fraction,
-            )
-        if self.use_goal_alignment and self.goal_modalities != "both":
-            logging.warning(
-                "MDTConfig: goal_modalities=%r trains on one goal modality, so there is no pair of goals to "
-                "align and the alignment loss is off (use_goal_alignment has no effect)",
-                self.goal_modalities,
-            )
 
     def _validate_frozen_towers(self) -> None:
         """A frozen tower that would silently be random (no weights given) is an error naming the field."""
-        if self.vision_encoder == "voltron" and not self.voltron_path:
+        if self.voltron_path == "":
             raise ValueError(
-                f"MDTConfig.voltron_path is not set, so preset {self.preset!r} would see through a randomly "
-                "initialised frozen Voltron ViT. Write v-cond's weights once with `python -m "
-                "lerobot_mdt.voltron_weights --output voltron_v_cond.pt` and pass "
-                f"--policy.voltron_path=voltron_v_cond.pt (or --policy.voltron_path={RANDOM_WEIGHTS} for tests)"
+                "MDTConfig.voltron_path is empty: give a file written by `python -m lerobot_mdt.voltron_weights`, "
+                f"leave it unset for Voltron's release (downloaded once, then cached) or pass {RANDOM_WEIGHTS!r}"
             )
         uses_clip = "clip" in (self.vision_encoder, self.language_encoder, self.goal_image_encoder)
         if uses_clip and not self.clip_pretrained:

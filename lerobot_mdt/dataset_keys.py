@@ -22,7 +22,8 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.feature_utils import check_delta_timestamps, get_delta_indices
 from lerobot.processor.rename_processor import rename_stats
 
-from .dataset_view import DatasetView
+from .config_errors import ConfigError
+from .dataset_view import DatasetView, read_items
 
 ACTION = "action"
 RELATIVE_ACTION = "action.relative"
@@ -36,7 +37,7 @@ def action_source(features: dict, action_key: str | None) -> str:
     """The dataset key MDT learns as its action."""
     if action_key is not None:
         if action_key not in features:
-            raise ValueError(f"--policy.action_key={action_key!r} is not a feature of the dataset: {sorted(features)}")
+            raise ConfigError(f"--policy.action_key={action_key!r} is not a feature of the dataset: {sorted(features)}")
         return action_key
     return RELATIVE_ACTION if RELATIVE_ACTION in features else ACTION
 
@@ -54,18 +55,18 @@ def read_plan(features: dict, action_key: str | None, dataset_keys: dict[str, st
     """How MDT reads a dataset with these features under `--policy.action_key` and `--policy.dataset_keys`."""
     unknown = sorted(set(dataset_keys) - set(features))
     if unknown:
-        raise ValueError(
+        raise ConfigError(
             f"--policy.dataset_keys names {unknown}, which the dataset lacks; its keys: {sorted(features)} "
             "(a checkpoint brings the keys of the dataset it was trained on: --policy.dataset_keys='{}' clears them)"
         )
     targets = list(dataset_keys.values())
     twice = sorted({target for target in targets if targets.count(target) > 1})
     if twice:
-        raise ValueError(f"--policy.dataset_keys maps several keys to {twice}: {dataset_keys}")
+        raise ConfigError(f"--policy.dataset_keys maps several keys to {twice}: {dataset_keys}")
     renamed = dict(dataset_keys)
     mapped_action = next((key for key, target in renamed.items() if target == ACTION), None)
     if mapped_action is not None and action_key is not None and action_key != mapped_action:
-        raise ValueError(
+        raise ConfigError(
             f"--policy.action_key={action_key!r} and --policy.dataset_keys (which reads {mapped_action!r} as "
             "the action) name two actions: give one"
         )
@@ -173,7 +174,7 @@ def retime(dataset, plan: ReadPlan, policy_config) -> None:
     LeRobot chunks keys by their names (`action`, `observation.*`); the dataset's reader was built with
     the offsets of the names the dataset stores."""
     if not hasattr(dataset, "reader"):
-        raise ValueError(
+        raise ConfigError(
             f"{dataset.repo_id} is read under other keys ({plan.renamed}), which needs a map-style dataset: "
             "--dataset.streaming=false"
         )
@@ -194,13 +195,17 @@ class ReadKeysDataset(DatasetView):
         self.plan = plan
         self.meta = ReadMetadata(dataset.meta, plan)
 
-    def __getitem__(self, position: int) -> dict:
+    def read(self, item: dict) -> dict:
+        """A wrapped dataset's item under MDT's keys."""
         read = {}
-        for key, value in self.dataset[position].items():
+        for key, value in item.items():
             base = key.removesuffix(_IS_PAD)
             if base not in self.plan.dropped:
                 read[self.plan.renamed.get(base, base) + key[len(base) :]] = value
         return read
+
+    def __getitems__(self, positions: list[int]) -> list[dict]:
+        return [self.read(item) for item in read_items(self.dataset, positions)]
 
 
 def plan_for(dataset, policy_config, warn: bool = True) -> ReadPlan | None:

@@ -23,7 +23,7 @@ class InMemoryStateDataset(DatasetView):
     """The frames of a camera-free `LeRobotDataset` as arrays, served item for item exactly as the
     dataset serves them (delta-index windows clipped to the episode, `<key>_is_pad`, `task`).
 
-    Everything else (`meta`, `num_frames`, `episodes`, ...) is the wrapped dataset's."""
+    The metadata `DatasetView` forwards (`meta`, `num_frames`, `episodes`, ...) is the wrapped dataset's."""
 
     def __init__(self, dataset):
         meta = dataset.meta
@@ -53,18 +53,18 @@ class InMemoryStateDataset(DatasetView):
         self.row_of = np.full(int(absolute.max()) + 1, -1, dtype=np.int64)
         self.row_of[absolute] = np.arange(len(absolute))
 
-    def __getitem__(self, row: int) -> dict:
-        item = {
-            key: torch.from_numpy(np.asarray(value[row]))
-            for key, value in self.columns.items()
-            if key not in self.delta_indices  # those come as windows below
-        }
-        absolute = int(self.columns["index"][row])
-        start, end = self.episode_start[row], self.episode_end[row]
+    def __getitems__(self, rows: list[int]) -> list[dict]:
+        """The items at `rows`, each column gathered for the whole batch at once."""
+        rows = np.asarray(rows, dtype=np.int64)
+        batch = {key: value[rows] for key, value in self.columns.items() if key not in self.delta_indices}
+        absolute = self.columns["index"][rows, None]
+        start, end = self.episode_start[rows, None], self.episode_end[rows, None]
         for key, deltas in self.delta_indices.items():
             wanted = absolute + deltas
-            rows = self.row_of[np.clip(wanted, start, end - 1)]
-            item[key] = torch.from_numpy(self.columns[key][rows])
-            item[f"{key}_is_pad"] = torch.from_numpy((wanted < start) | (wanted >= end))
-        item["task"] = self.tasks[int(self.columns["task_index"][row])]
-        return item
+            batch[key] = self.columns[key][self.row_of[np.clip(wanted, start, end - 1)]]
+            batch[f"{key}_is_pad"] = (wanted < start) | (wanted >= end)
+        tasks = [self.tasks[int(task)] for task in self.columns["task_index"][rows]]
+        return [
+            {**{key: torch.from_numpy(np.asarray(value[i])) for key, value in batch.items()}, "task": task}
+            for i, task in enumerate(tasks)
+        ]

@@ -21,7 +21,7 @@ import pandas as pd
 import torch
 
 from .batch_inputs import GOAL_WINDOW_END, TASK
-from .dataset_view import DatasetView
+from .dataset_view import DatasetView, read_items
 from .goals import task_runs
 
 # Every window of a play dataset, global frame indices, end inclusive (the gym_calvin play-data schema:
@@ -70,8 +70,8 @@ class LabelledShareDataset(DatasetView):
     position, for language_only training) and their own frames, unlabelled, elsewhere.
 
     Each item is the wrapped dataset's item of that frame, with `task` set to the sample's sentence
-    (or "") and `GOAL_WINDOW_END` to its window's last frame (or -1). Everything else (`meta`,
-    `episodes`, `num_frames`, ...) is the wrapped dataset's."""
+    (or "") and `GOAL_WINDOW_END` to its window's last frame (or -1), read in one batch from the
+    wrapped dataset; the metadata `DatasetView` forwards (`meta`, `episodes`, ...) is the wrapped dataset's."""
 
     def __init__(self, dataset, language_share: float):
         if not 0 < language_share <= 1:
@@ -102,16 +102,22 @@ class LabelledShareDataset(DatasetView):
     def is_language_slot(self, position: int) -> bool:
         return self.language_share >= 1 or (position * GOLDEN) % 1.0 < self.language_share
 
-    def __getitem__(self, position: int) -> dict:
+    def sample_at(self, position: int) -> tuple[int, str, int]:
+        """(the wrapped dataset's row, the sentence, the goal frame) that `position` serves."""
         if not self.is_language_slot(position):
-            item = dict(self.dataset[position])
-            item[TASK], item[GOAL_WINDOW_END] = "", torch.tensor(-1)
-            return item
+            return position, "", -1
         # Drawn with torch's generator: the training seed in the main process, and in each loader
         # worker the seed PyTorch gives it.
         sample = int(torch.randint(self.num_samples, ()))
         frame, window = int(self.sample_frame[sample]), int(self.sample_window[sample])
-        item = dict(self.dataset[frame if self.row_of is None else self.row_of[frame]])
-        item[TASK] = self.window_sentence[window]
-        item[GOAL_WINDOW_END] = torch.tensor(int(self.window_end[window]))
-        return item
+        row = frame if self.row_of is None else int(self.row_of[frame])
+        return row, self.window_sentence[window], int(self.window_end[window])
+
+    def __getitems__(self, positions: list[int]) -> list[dict]:
+        samples = [self.sample_at(position) for position in positions]
+        items = []
+        for item, (_, sentence, end) in zip(read_items(self.dataset, [s[0] for s in samples]), samples, strict=True):
+            item = dict(item)
+            item[TASK], item[GOAL_WINDOW_END] = sentence, torch.tensor(end)
+            items.append(item)
+        return items

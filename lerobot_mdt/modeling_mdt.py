@@ -17,17 +17,18 @@ from __future__ import annotations
 
 import copy
 import logging
+import sys
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
 from .acting import RolloutQueues
-from .batch_inputs import select_rows
+from .batch_inputs import batch_rows, select_rows
 from .configuration_mdt import MDTConfig
 from .denoiser import EDMDenoiser
 from .edm import NoiseSampler
-from .ema import ema_decay, update_ema
+from .ema import ema_decay, refuse_trainer_ema, update_ema
 from .goal_conditioning import GoalConditioning
 from .model_mdt import MDTModel, count_parameters
 from .objective import MDTObjective
@@ -80,6 +81,8 @@ class MDTPolicy(PreTrainedPolicy):
             )
         super().__init__(config)
         config.validate_features()
+        if config.use_ema:
+            refuse_trainer_ema(sys.argv[1:])  # lerobot-train's --ema.* reaches no policy: read its flags
         self.config = config
         clip_pretrained = config.clip_pretrained if load_frozen_weights else None
         self.observations = ObservationInputs(config, clip_pretrained, load_frozen_weights)
@@ -144,7 +147,8 @@ class MDTPolicy(PreTrainedPolicy):
         self._rollouts = RolloutQueues(self.config.n_action_steps)
 
     def update(self) -> None:
-        """Called by lerobot-train after every optimiser step: move the EMA toward the weights."""
+        """Called by lerobot-train after every applied optimiser update: move the EMA toward the weights
+        (MDT's own EMA, not lerobot-train's --ema.*: docs/mdt.md, "EMA")."""
         if self.ema_model is None:
             return
         update_ema(
@@ -167,8 +171,7 @@ class MDTPolicy(PreTrainedPolicy):
         goal image or goal state) changes, as CALVIN resets the policy at every subtask. Each env plans
         alone: a batched matmul rounds differently from a batch of one, and in closed loop that
         rounding grows, so planning together would make a chain's rollout depend on its batch."""
-        tensors = [v for v in batch.values() if isinstance(v, Tensor)]
-        batch_size, device = tensors[0].shape[0], tensors[0].device
+        batch_size, device = batch_rows(batch)
         for row in self._rollouts.rows_to_plan(batch, batch_size):
             mask = torch.zeros(batch_size, dtype=torch.bool, device=device)
             mask[row] = True

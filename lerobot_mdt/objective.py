@@ -23,6 +23,24 @@ from .model_mdt import MDTModel
 from .observations import ObservationInputs
 
 
+def note_unused_settings(config: MDTConfig) -> None:
+    """Warn about the training settings that the chosen goals leave unused. Called at the first training
+    step, not when the config is made: a config loaded to act (lerobot-eval) trains nothing."""
+    if config.goal_modalities == "both":
+        return
+    if config.use_goal_alignment:
+        logging.warning(
+            "MDT: goal_modalities=%r trains with one kind of goal, so no sample has both an image and a language "
+            "goal to align: this training runs without MDT's alignment loss",
+            config.goal_modalities,
+        )
+    if config.goal_modalities == "language_only" and config.image_goal_fraction < 1:
+        logging.warning(
+            "MDT: goal_modalities='language_only' has no image-goal pass, so image_goal_fraction=%s has no effect",
+            config.image_goal_fraction,
+        )
+
+
 class MDTObjective:
     """The loss of `MDTPolicy.forward`, over the policy's network, inputs, goals and denoiser (held,
     not owned: they are the policy's modules)."""
@@ -41,10 +59,14 @@ class MDTObjective:
         self.goals = goals
         self.denoiser = denoiser
         self.warned_share = False
+        self.noted_unused_settings = False
 
     def __call__(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """The loss (a scalar, or per sample with reduction="none") and what it is made of."""
         c = self.config
+        if not self.noted_unused_settings:
+            self.noted_unused_settings = True
+            note_unused_settings(c)
         actions = batch[ACTION]
         if not torch.isfinite(actions).all():
             raise ValueError("the batch's 'action' contains NaN or inf values")

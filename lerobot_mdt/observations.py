@@ -19,7 +19,7 @@ from .encoders import ClipImageTower, FrozenEncoder, VoltronTower
 def build_vision_tower(config: MDTConfig, clip_pretrained: str | None, load_voltron: bool) -> FrozenEncoder | None:
     """The frozen vision tower of the preset (None: images go to a trained encoder, or no cameras)."""
     if config.vision_encoder == "voltron":
-        return VoltronTower(config.voltron_path if load_voltron else None, config.static_image_size, config.voltron_dim)
+        return VoltronTower(config.voltron_path, config.static_image_size, config.voltron_dim, load_voltron)
     if config.vision_encoder == "clip":
         return ClipImageTower(config.clip_vision_model, clip_pretrained)
     return None

@@ -13,8 +13,10 @@ small machine train instead of one training beside a loader process.
 
 from __future__ import annotations
 
+import numpy as np
 from lerobot.scripts import lerobot_train
 
+from .config_errors import ConfigError
 from .configuration_mdt import MDTConfig
 from .dataset_keys import ReadKeysDataset, plan_for, retime
 from .in_memory import InMemoryStateDataset
@@ -50,14 +52,32 @@ def mdt_training_dataset(dataset, policy_config):
     return dataset if share is None else LabelledShareDataset(dataset, share)
 
 
+def check_held_out_loss(evaluation, cfg) -> None:
+    """Refuses, before training, a held-out loss (`--eval_steps`) that language_only cannot score: LeRobot's
+    eval batches are the split's own frames, and language_only refuses unlabelled ones."""
+    policy = cfg.policy
+    if cfg.eval_steps <= 0 or not isinstance(policy, MDTConfig) or policy.goal_modalities != "language_only":
+        return
+    unlabelled_task = np.array([not str(sentence).strip() for sentence in evaluation.meta.tasks.index])
+    unlabelled = int(unlabelled_task[evaluation.hf_dataset.data.column("task_index").to_numpy()].sum())
+    if unlabelled:
+        raise ConfigError(
+            f"--eval_steps={cfg.eval_steps} scores the held-out episodes' own frames, and {unlabelled} of their "
+            f"{evaluation.num_frames} have an empty `task`, which goal_modalities='language_only' cannot score: "
+            "train with --eval_steps=0, or with --policy.goal_modalities=both"
+        )
+
+
 def run_lerobot_train(wrap) -> None:
     """`lerobot-train` itself, with the training dataset it makes passed through wrap(dataset, policy config)
-    (`make_train_eval_datasets` is where LeRobot 0.6 makes it; tests/test_lerobot_compat.py checks it)."""
+    and its held-out split (`--dataset.eval_split`) read as MDT reads it (`make_train_eval_datasets` is
+    where LeRobot 0.7's `train()` makes both; tests/test_lerobot_compat.py checks it)."""
     make_datasets = lerobot_train.make_train_eval_datasets
 
     def make_wrapped(cfg):
         train, evaluation = make_datasets(cfg)
         if evaluation is not None:
+            check_held_out_loss(evaluation, cfg)
             evaluation = mdt_read_dataset(evaluation, cfg.policy, warn=False)
         return wrap(train, cfg.policy), evaluation
 
@@ -66,7 +86,10 @@ def run_lerobot_train(wrap) -> None:
 
 
 def main() -> None:
-    run_lerobot_train(mdt_training_dataset)
+    try:
+        run_lerobot_train(mdt_training_dataset)
+    except ConfigError as error:  # a setting our checks refused: its message alone, not a traceback
+        raise SystemExit(f"error: {error}") from None
 
 
 if __name__ == "__main__":

@@ -1,18 +1,23 @@
 """Voltron's released v-cond checkpoint -> the state dict `VoltronTower` loads (timm's key names).
 
-    python -m lerobot_mdt.voltron_weights --output voltron_v_cond.pt [--model v-cond|v-cond-base]
-        [--checkpoint v-cond.pt]
+    python -m lerobot_mdt.voltron_weights [--output voltron_v_cond.pt] [--model v-cond|v-cond-base]
+        [--checkpoint v-cond.pt] [--download-dir DIR]
 
-Without `--checkpoint` the release file is downloaded from Google Drive, where Voltron publishes it,
-into `--download-dir` (kept there for the next run). The release's layout and how it maps onto timm's
-ViT are in docs/mdt.md, "Voltron weights". The result is checked by loading it strictly into
+Without `--checkpoint` the release file is downloaded from Google Drive, where Voltron publishes it (kept
+in `--download-dir` when one is given, else removed once converted). Without `--output` the result goes
+into the cache (`VOLTRON_CACHE_DIR`) that a Voltron preset with no `--policy.voltron_path` reads: the
+preset fills it the same way on first use (`cached_weights`), and this command fills it from a local
+release file (`--checkpoint`) on a machine without internet. The release's layout and how it maps onto
+timm's ViT are in docs/mdt.md, "Voltron weights". The result is checked by loading it strictly into
 `VoltronTower` before it is written, and it is written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import http.client
 import os
+import pickle
 import sys
 import tempfile
 import urllib.request
@@ -20,9 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from filelock import FileLock
+from lerobot.utils.constants import HF_LEROBOT_HOME
 from torch import Tensor
 
-from .encoders import VOLTRON_VITS, VoltronTower
+from .config_errors import ConfigError
+from .encoders import RANDOM_WEIGHTS, VOLTRON_VITS, VoltronTower
 
 VOLTRON_IMAGE_SIZE = 224  # v-cond's pretraining resolution: 14x14 patches of 16
 
@@ -39,6 +47,10 @@ RELEASES = {
 }
 DRIVE_DOWNLOAD_URL = "https://drive.usercontent.google.com/download?id={id}&export=download&confirm=t"
 DRIVE_PAGE_URL = "https://drive.google.com/file/d/{id}/view"
+DOWNLOAD_TIMEOUT_S = 60  # for connecting and for each read: a stalled download fails rather than hangs
+# Converted releases, one file per model, beside LeRobot's datasets (HF_LEROBOT_HOME, which follows HF_HOME
+# and XDG_CACHE_HOME).
+VOLTRON_CACHE_DIR = HF_LEROBOT_HOME / "voltron"
 
 # The null instruction v-cond encodes with every image when no language is given: distilbert-base-uncased's
 # [CLS] id, then padding (id 0, masked) up to Voltron's instruction length.
@@ -84,7 +96,10 @@ def load_release(path: Path) -> dict[str, Tensor]:
     """The model state dict of a release file: Voltron saves a pair (model state, optimiser state)."""
     if not path.is_file():
         raise FileNotFoundError(f"Voltron release checkpoint {path} does not exist")
-    content = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        content = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError) as error:
+        raise ValueError(f"{path} is not a readable Voltron release checkpoint: {error}") from error
     state = content[0] if isinstance(content, (list, tuple)) and content else content
     if not isinstance(state, dict) or not all(isinstance(value, Tensor) for value in state.values()):
         raise ValueError(f"{path} is not a Voltron release checkpoint: expected [model state dict, optimiser state]")
@@ -173,7 +188,8 @@ def convert(state: dict[str, Tensor], width: int | None = None) -> dict[str, Ten
     vit["pos_embed"] = state["encoder_pe"] + state["img_token"]
     vit["reg_token"] = null_instruction_tokens(state)
     vit = {key: value.detach().float().contiguous() for key, value in vit.items()}
-    VoltronTower(None, VOLTRON_IMAGE_SIZE, found).load_vit_state(vit, "the converted Voltron checkpoint")
+    tower = VoltronTower(None, VOLTRON_IMAGE_SIZE, found, load_weights=False)
+    tower.load_vit_state(vit, "the converted Voltron checkpoint")
     return vit
 
 
@@ -201,7 +217,7 @@ def download_release(model: str, directory: Path) -> Path:
     try:
         with (
             os.fdopen(handle, "wb") as file,
-            urllib.request.urlopen(DRIVE_DOWNLOAD_URL.format(id=drive_id), timeout=60) as response,
+            urllib.request.urlopen(DRIVE_DOWNLOAD_URL.format(id=drive_id), timeout=DOWNLOAD_TIMEOUT_S) as response,
         ):
             if response.headers.get_content_type() == "text/html":
                 raise OSError(
@@ -209,8 +225,11 @@ def download_release(model: str, directory: Path) -> Path:
                     f"download it from {DRIVE_PAGE_URL.format(id=drive_id)} (or `gdown {drive_id}`) and pass "
                     "--checkpoint"
                 )
-            while chunk := response.read(1 << 20):
-                file.write(chunk)
+            try:
+                while chunk := response.read(1 << 20):
+                    file.write(chunk)
+            except http.client.HTTPException as error:  # e.g. IncompleteRead: the connection closed early
+                raise OSError(f"the download of {model}'s checkpoint broke off: {error!r}") from error
         os.replace(temporary, target)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
@@ -225,21 +244,74 @@ def convert_release_file(checkpoint: Path, output: Path, model: str = "v-cond") 
     return state
 
 
+def write_converted_release(
+    model: str, output: Path, checkpoint: Path | None = None, download_dir: Path | None = None
+) -> dict[str, Tensor]:
+    """Convert `model`'s release into `output`: the file `checkpoint`, else the release downloaded into
+    `download_dir` (kept there), or without one into a temporary folder beside `output` (removed after)."""
+    if checkpoint is not None:
+        return convert_release_file(checkpoint, output, model)
+    if download_dir is not None:
+        return convert_release_file(download_release(model, download_dir), output, model)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=f".{output.name}.download.") as directory:
+        return convert_release_file(download_release(model, Path(directory)), output, model)
+
+
+def release_of_width(width: int) -> str:
+    """The released model whose ViT is `width` wide."""
+    for model, release in RELEASES.items():
+        if release.width == width:
+            return model
+    raise ValueError(f"Voltron releases ViTs of width {sorted(r.width for r in RELEASES.values())}, got {width}")
+
+
+def cache_file(model: str) -> Path:
+    return VOLTRON_CACHE_DIR / f"voltron_{model.replace('-', '_')}.pt"
+
+
+def cached_weights(model: str) -> Path:
+    """The cached conversion of `model`'s release, downloaded and converted on first use. One process
+    converts at a time (a lock beside the file), so processes started together download it once."""
+    target = cache_file(model)
+    if target.is_file():
+        return target
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with FileLock(target.with_name(f"{target.name}.lock")):
+            if not target.is_file():  # else written meanwhile by the process that held the lock
+                write_converted_release(model, target)
+    except (OSError, ValueError) as error:  # no network, a timeout, Drive's quota page, a broken download
+        raise ConfigError(
+            f"MDTConfig.voltron_path is not set, and Voltron's {model} release could not be downloaded and "
+            f"converted into {target}: {error}. On a machine with internet, write it with `python -m "
+            f"lerobot_mdt.voltron_weights --model {model} --output {target.name}` (from a release file you "
+            f"have: add --checkpoint FILE) and pass --policy.voltron_path={target.name} (or "
+            f"--policy.voltron_path={RANDOM_WEIGHTS} for tests)"
+        ) from error
+    return target
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, required=True, help="the converted file, e.g. voltron_v_cond.pt")
     parser.add_argument("--model", choices=tuple(RELEASES), default="v-cond", help="which release to convert")
+    parser.add_argument(
+        "--output", type=Path, default=None, help=f"the converted file (default: the cache, {VOLTRON_CACHE_DIR})"
+    )
     parser.add_argument("--checkpoint", type=Path, default=None, help="a local release file (else downloaded)")
     parser.add_argument(
-        "--download-dir", type=Path, default=None, help="where the release file is downloaded (default: --output's)"
+        "--download-dir", type=Path, default=None, help="keep the downloaded release file here (default: removed)"
     )
     args = parser.parse_args(argv)
+    output = args.output or cache_file(args.model)
     try:
-        checkpoint = args.checkpoint or download_release(args.model, args.download_dir or args.output.parent)
-        convert_release_file(checkpoint, args.output, args.model)
+        write_converted_release(args.model, output, args.checkpoint, args.download_dir)
     except (OSError, ValueError) as exc:
         sys.exit(f"error: {exc}")
-    print(f"wrote {args.output}: {args.model} for VoltronTower; pass --policy.voltron_path={args.output}")
+    if args.output is None:
+        print(f"wrote {output}: {args.model} for VoltronTower, read where --policy.voltron_path is not set")
+    else:
+        print(f"wrote {output}: {args.model} for VoltronTower; pass --policy.voltron_path={output}")
 
 
 if __name__ == "__main__":

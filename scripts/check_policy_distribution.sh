@@ -89,7 +89,7 @@ step "stock lerobot-train: MDT's cpu preset on the arm's state, no env"
 # The cpu preset tokenises the state features the dataset has: here observation.state alone.
 "$venv/lerobot-train" --policy.type=mdt --policy.preset=cpu --policy.device=cpu \
   --policy.push_to_hub=false --dataset.repo_id=local/arm --dataset.root="$work/arm" --steps=20 --batch_size=8 \
-  --num_workers=0 --save_checkpoint=true --save_freq=20 --log_freq=10 --wandb.enable=false \
+  --num_workers=0 --save_checkpoint=true --save_freq=20 --log_freq=10 --trackio.enable=false \
   --output_dir="$work/train" --job_name=mdt_arm >"$work/train.log" 2>&1 || {
   tail -n 40 "$work/train.log"
   exit 1

@@ -6,11 +6,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from gym_calvin import episodes
+from gym_calvin.config_errors import ConfigError
 from gym_calvin.env import CalvinEnv
 from gym_calvin.env_config import CalvinEnvConfig
-from gym_calvin.episodes import FREE_PLAY
-from gym_calvin.config_errors import ConfigError
 from gym_calvin.env_processor import CalvinInstructionStep
+from gym_calvin.episodes import FREE_PLAY
 from gym_calvin.protocol.chains import LONG_HORIZON, SUBTASK_MAX_STEPS, get_sequences
 from gym_calvin.protocol.language import EVAL_SENTENCES, TRAIN_SENTENCES
 from gym_calvin.protocol.scene_states import calvin_state_rng, initial_scene_obs

@@ -45,7 +45,9 @@ class RecordingPolicy(torch.nn.Module):
 
 def empty_policy_processors() -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
     """A policy's pre- and postprocessor without steps, of the kinds lerobot-eval passes to its rollout."""
-    post = PolicyProcessorPipeline(steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action)
+    post = PolicyProcessorPipeline(
+        steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action
+    )
     return PolicyProcessorPipeline(steps=[]), post
 
 
@@ -81,7 +83,9 @@ def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monk
     def env_fns(*args, **kwargs):
         suites = real_env_fns(*args, **kwargs)
         return {
-            suite: {task_id: [partial(every_subtask_done_env, *fn.args) for fn in fns] for task_id, fns in tasks.items()}
+            suite: {
+                task_id: [partial(every_subtask_done_env, *fn.args) for fn in fns] for task_id, fns in tasks.items()
+            }
             for suite, tasks in suites.items()
         }
 
@@ -242,8 +246,9 @@ def test_gym_make_with_image_goals_wraps_the_env(closing):
 
 @pytest.mark.slow
 def test_lerobot_eval_names_a_checkpoint_that_does_not_fit_the_env(tiny_mdt_checkpoint, tmp_path):
-    """LeRobot's validate_checkpoint admits our checkpoints on our env's descriptor (the served-env test runs one)
-    and names the feature when they do not fit: this one reads CALVIN's 15-value robot_obs, not the 39 of joined_state."""
+    """LeRobot's validate_checkpoint admits our checkpoints on our env's descriptor (the served-env test runs
+    one) and names the feature when they do not fit: this one reads CALVIN's 15-value robot_obs, not the 39
+    of joined_state."""
     import subprocess
     import sys
     from pathlib import Path

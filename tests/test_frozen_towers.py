@@ -1,5 +1,6 @@
-"""Frozen towers are real or asked for by name: a preset whose Voltron or CLIP towers would silently be
-random is refused, and the towers' loading errors name the flag to set."""
+"""Frozen towers are real or asked for by name: a preset whose CLIP towers would silently be random is
+refused, a Voltron preset without a file reads Voltron's release from the cache (tests/test_voltron_weights.py
+covers its download), and the towers' loading errors name the flag to set."""
 
 from __future__ import annotations
 
@@ -7,19 +8,54 @@ import json
 import logging
 import subprocess
 import sys
+import urllib.error
 
 import pytest
+import torch
+from lerobot.policies.factory import make_policy_config
 from policy_helpers import tiny_config, tiny_policy
 
-from lerobot_mdt import MDTConfig, MDTPolicy
+from lerobot_mdt import MDTConfig, MDTPolicy, voltron_weights
 from lerobot_mdt.config_errors import ConfigError
+from lerobot_mdt.encoders import VoltronTower
+
+
+@pytest.fixture
+def offline_cache(tmp_path, monkeypatch):
+    """A temporary Voltron cache, and downloads that fail as without a network."""
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", cache)
+
+    def no_network(url, timeout):
+        raise urllib.error.URLError(OSError(101, "Network is unreachable"))
+
+    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", no_network)
+    return cache
 
 
 @pytest.mark.parametrize("preset", ["paper_d", "paper_abcd", "code_mdtv"])
-def test_a_voltron_preset_without_weights_is_refused_with_the_way_to_get_them(preset):
-    with pytest.raises(ConfigError, match=r"voltron_path.*python -m lerobot_mdt.voltron_weights"):
-        MDTConfig(preset=preset, clip_pretrained="random")
+def test_a_voltron_preset_without_weights_is_configured_without_reading_or_downloading(preset, offline_cache):
+    config = make_policy_config("mdt", preset=preset)
+    assert (config.vision_encoder, config.voltron_path) == ("voltron", None)
+    assert not offline_cache.exists()
     assert MDTConfig(preset=preset, clip_pretrained="random", voltron_path="random").voltron_path == "random"
+    with pytest.raises(ConfigError, match=r"voltron_path is empty: .*python -m lerobot_mdt.voltron_weights"):
+        MDTConfig(preset=preset, voltron_path="")
+
+
+def test_a_policy_without_a_voltron_file_reads_the_cache_and_its_checkpoint_needs_none(tmp_path, offline_cache):
+    cached = VoltronTower("random", 224).vit.state_dict()
+    offline_cache.mkdir()
+    torch.save(cached, voltron_weights.cache_file("v-cond"))
+    policy = tiny_policy("code_mdtv", voltron_path=None)[0]
+    for name, tensor in policy.observations.vision_tower.vit.state_dict().items():
+        assert torch.equal(tensor, cached[name]), name
+    policy.save_pretrained(tmp_path / "checkpoint")
+    assert json.loads((tmp_path / "checkpoint" / "config.json").read_text())["voltron_path"] is None
+    voltron_weights.cache_file("v-cond").unlink()  # as on another machine, offline, with an empty cache
+    reloaded = MDTPolicy.from_pretrained(tmp_path / "checkpoint")
+    for name, tensor in policy.state_dict().items():
+        assert torch.equal(reloaded.state_dict()[name], tensor), name
 
 
 @pytest.mark.parametrize("preset", ["paper_d", "code_mdt", "code_mdtv"])

@@ -25,6 +25,7 @@ from gym_calvin.data.hub_layouts import HUB_LAYOUTS, convert_to_v30, write_layou
 from gym_calvin.state_layouts import collision_code_state
 from lerobot_mdt import MDTConfig
 from lerobot_mdt.camera_frames import ParquetCameraFrames
+from lerobot_mdt.config_errors import ConfigError
 from lerobot_mdt.dataset_keys import read_plan, with_read_keys
 from lerobot_mdt.goal_cache import episode_frame_chunks
 from lerobot_mdt.in_memory import InMemoryStateDataset
@@ -255,9 +256,9 @@ def test_a_camera_free_dataset_is_read_under_mdts_keys_in_memory_too(tmp_path):
 
 def test_action_key_and_dataset_keys_naming_two_actions_are_refused():
     features = {key: {"dtype": "float32", "shape": (7,)} for key in ("action", "action.relative", "rel_actions")}
-    with pytest.raises(ValueError, match="name two actions"):
+    with pytest.raises(ConfigError, match="name two actions"):
         read_plan(features, "action", {"action.relative": "action"})
-    with pytest.raises(ValueError, match=r"maps several keys to \['action'\]"):
+    with pytest.raises(ConfigError, match=r"maps several keys to \['action'\]"):
         read_plan(features, None, {"action.relative": "action", "rel_actions": "action"})
     plan = read_plan(features, "action.relative", {"action.relative": "action"})
     assert plan.renamed == {"action.relative": "action"} and plan.dropped == {"action"}
@@ -277,9 +278,9 @@ def test_plain_lerobot_train_on_action_relative_names_mdts_trainer():
 
 
 def test_dataset_keys_and_action_key_that_the_dataset_lacks_are_named(converted):
-    with pytest.raises(ValueError, match=r"'stat'.*which the dataset lacks"):
+    with pytest.raises(ConfigError, match=r"'stat'.*which the dataset lacks"):
         read_dataset(converted["openpi"], "openpi", mdt_config(dataset_keys={"stat": "observation.state"}))
-    with pytest.raises(ValueError, match=r"action_key='actions' is not a feature"):
+    with pytest.raises(ConfigError, match=r"action_key='actions' is not a feature"):
         read_dataset(converted["traly"], "traly", mdt_config(action_key="actions"))
 
 
@@ -327,7 +328,7 @@ def evaluate_and_print_table(checkpoint: Path, rename_map: dict, env_flags: list
     return table
 
 
-TRAIN_FLAGS = ["--steps=2", "--batch_size=4", "--num_workers=0", "--save_freq=2", "--wandb.enable=false"]
+TRAIN_FLAGS = ["--steps=2", "--batch_size=4", "--num_workers=0", "--save_freq=2", "--trackio.enable=false"]
 
 
 @pytest.mark.slow

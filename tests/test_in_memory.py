@@ -13,6 +13,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from policy_helpers import tiny_policy_args
+from torch.utils.data import DataLoader
 
 from gym_calvin.data.synthetic import write_synthetic_play_dataset
 from lerobot_mdt.in_memory import InMemoryStateDataset
@@ -40,6 +41,12 @@ def test_items_match_lerobot_dataset_with_padding_at_episode_ends(tmp_path):
     assert len(held) == len(dataset) == 42 and held.num_episodes == 3 and held.meta is dataset.meta
     assert_same_items(dataset, held, range(len(dataset)))
     assert held[13]["action_is_pad"].tolist() == [False] + [True] * 9  # the episode's last frame
+    # torch's DataLoader reads a batch through __getitems__, where the view gathers whole columns.
+    order = [13, 0, 41, 13, 27, 14, 28, 5]
+    for expected, got in zip(*(DataLoader(d, batch_size=4, sampler=order) for d in (dataset, held)), strict=True):
+        assert expected.keys() == got.keys() and expected["task"] == got["task"]
+        for key in expected.keys() - {"task"}:
+            assert got[key].dtype == expected[key].dtype and torch.equal(got[key], expected[key]), key
     assert held[0]["task"] == "" and held[13]["task"] == "push the point to the right"
 
 
@@ -79,7 +86,7 @@ def test_mdt_train_in_memory_logs_the_same_losses_as_lerobot_train(tmp_path):
         "--log_freq=1",
         "--num_workers=0",
         "--seed=3",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
     ]
     logs = {}
     for name, entry in (

@@ -10,7 +10,6 @@ import re
 from pathlib import Path
 
 import pytest
-
 from eval_infos import eval_info
 
 from mdt_jobs import ablations, evaluation, main_job

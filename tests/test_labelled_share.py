@@ -83,6 +83,21 @@ def test_both_goal_passes_draw_the_configured_language_share_of_every_batch(spar
     assert abs(np.mean(shares) - 0.5) < 0.05
 
 
+def test_a_batch_holds_the_samples_its_positions_serve_one_by_one(sparse_root):
+    """torch's DataLoader reads a batch through __getitems__ and one item (batch_size=None) through
+    __getitem__: the same samples from the same random draws."""
+    dataset = LeRobotDataset("local/synthetic_play", root=sparse_root, delta_timestamps={"action": CHUNK})
+    share = LabelledShareDataset(dataset, language_share=0.5)
+    positions = [3, 250, 3, 399, 0, 117, 42, 301]
+    torch.manual_seed(1)
+    batch = next(iter(torch.utils.data.DataLoader(share, batch_size=len(positions), sampler=positions)))
+    torch.manual_seed(1)
+    items = list(torch.utils.data.DataLoader(share, batch_size=None, sampler=positions))
+    assert batch["task"] == [item["task"] for item in items] and any(batch["task"]) and not all(batch["task"])
+    for key in ("index", "action", GOAL_WINDOW_END):
+        assert torch.equal(batch[key], torch.stack([item[key] for item in items])), key
+
+
 def write_still_episode(root, windows: list[LanguageWindow], frames: int = 30):
     with PlayDatasetWriter(root, "local/still", cameras=False) as writer:
         for _ in range(frames):
@@ -156,7 +171,7 @@ def test_mdt_train_trains_language_goals_only_on_one_percent_labels(sparse_root,
         "--save_freq=3",
         "--log_freq=1",
         "--num_workers=0",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
     ]
     out = subprocess.run(
         [sys.executable, "-m", "lerobot_mdt.train", *args, f"--output_dir={tmp_path / 'train'}"],

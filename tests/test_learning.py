@@ -54,7 +54,7 @@ def test_policy_trained_with_lerobot_train_follows_state_and_language_goals(tmp_
         "--log_freq=100",
         "--num_workers=0",
         f"--output_dir={out}",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
         "--seed=0",
     ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=900)

@@ -10,18 +10,23 @@ from pathlib import Path
 
 import pytest
 
-from gym_calvin.lerobot_compat import ConfigError, LazyAsyncVectorEnv, config_errors, freeze_after_episode_end
+from gym_calvin.config_errors import ConfigError, config_errors
 
 BIN = Path(sys.executable).parent
 
 
 def test_lerobot_internals_keep_the_signatures_we_call():
-    lazy = inspect.signature(LazyAsyncVectorEnv.__init__).parameters
-    assert list(lazy)[:5] == ["self", "env_fns", "observation_space", "action_space", "metadata"]
-    assert list(inspect.signature(freeze_after_episode_end).parameters) == ["env_fn"]
+    # gym_calvin.lerobot_sim enters itself in sys.modules as the integration LeRobot imports by name.
+    from lerobot.sim.config import SimConfig
+    from lerobot.sim.local_vector_env import LocalVectorEnv
+
+    for function in (LocalVectorEnv.__init__, SimConfig.resolve):
+        assert 'import_module(f"lerobot.sim.integrations.{' in inspect.getsource(function)
     from lerobot.scripts import lerobot_train  # lerobot_mdt.train.run_lerobot_train wraps this function
 
     assert list(inspect.signature(lerobot_train.make_train_eval_datasets).parameters) == ["cfg"]
+    # train() makes the training dataset and its held-out split through the module's name, which MDT replaces.
+    assert "dataset, eval_dataset = make_train_eval_datasets(cfg)" in inspect.getsource(lerobot_train.train)
     assert callable(lerobot_train.main)
     # lerobot_mdt.dataset_keys gives renamed keys their offsets on a built dataset's reader.
     from lerobot.datasets.dataset_reader import DatasetReader

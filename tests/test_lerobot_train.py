@@ -39,7 +39,7 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
             "--log_freq=1",
             "--num_workers=0",
             f"--output_dir={output}",
-            "--wandb.enable=false",
+            "--trackio.enable=false",
         ],
         cwd=tmp_path,
     )
@@ -95,7 +95,7 @@ def test_two_process_training_trains_one_model_with_negatives_from_both_ranks(tm
         "--batch_size=4",
         "--num_workers=0",
         f"--output_dir={tmp_path / 'train'}",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
     ]
     out = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-4000:]

@@ -81,7 +81,7 @@ def test_multi_task_dit_trains_on_labelled_frames_and_is_evaluated_with_the_scen
         "--batch_size=4",
         "--num_workers=0",
         f"--output_dir={train_dir}",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
     ]
     done = subprocess.run(train, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-4000:]

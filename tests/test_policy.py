@@ -141,12 +141,6 @@ def test_both_goal_passes_of_a_sample_share_its_noise_level():
     torch.testing.assert_close(language_pass, image_pass[torch.tensor([0, 2])])
 
 
-def test_one_goal_modality_says_that_the_alignment_loss_is_off(caplog):
-    with caplog.at_level("WARNING"):
-        tiny_config("cpu", goal_modalities="language_only")
-    assert "alignment loss is off" in caplog.text
-
-
 def test_a_tiny_model_overfits_one_batch():
     torch.manual_seed(0)
     policy, pre, _ = tiny_policy("cpu", attn_dropout=0.0, resid_dropout=0.0, mlp_dropout=0.0, hidden_dim=64)

@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import pytest
-
 from eval_infos import eval_info
 
 from gym_calvin.protocol.results import (
@@ -22,7 +21,6 @@ from gym_calvin.protocol.results import (
     task_suite_table,
 )
 from gym_calvin.protocol.task_specs import TASK_NAMES
-
 
 INFO = eval_info(("long_horizon", 0, [2.0, 3.0, 5.0, 0.0]))
 FOUR = [

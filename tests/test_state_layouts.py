@@ -14,9 +14,9 @@ from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.scripts.lerobot_eval import rollout
 from test_env_eval import empty_policy_processors
 
+from gym_calvin.config_errors import ConfigError
 from gym_calvin.env_config import CalvinEnvConfig
 from gym_calvin.env_processor import ENV_KEYS
-from gym_calvin.config_errors import ConfigError
 
 TASK = "open_drawer"
 
@@ -44,8 +44,12 @@ def test_collision_code_state_is_the_formula_of_robot_obs_at_reset_and_after_ran
             observation, *_ = layout.step(action)
             expected, *_ = plain.step(action)
         assert observation["observation.state"].shape == (1, 8) and observation["observation.state"].dtype == np.float32
-        np.testing.assert_array_equal(observation["observation.state"], collision_code_formula(expected["observation.state"]))
-        np.testing.assert_array_equal(observation["observation.environment_state"], expected["observation.environment_state"])
+        np.testing.assert_array_equal(
+            observation["observation.state"], collision_code_formula(expected["observation.state"])
+        )
+        np.testing.assert_array_equal(
+            observation["observation.environment_state"], expected["observation.environment_state"]
+        )
     assert not np.allclose(observation["observation.state"][:, :3], at_reset[:, :3]), "the random steps moved the tool"
 
 

@@ -1,14 +1,20 @@
 """The Voltron converter on a fake v-cond release written here in the release's own layout: a list
-[model state dict, optimiser state] with v-cond's key names, random tensors at ViT-S width and a tiny
-DistilBERT. The converted tower must hold the release's tensors under the mapping and give the patch
-tokens that v-cond's own encoder (re-derived below from its definition) gives without an instruction."""
+[model state dict, optimiser state] with v-cond's key names, random tensors at ViT-S width (the width
+the converter accepts; about 90 MB, built once per module) and a tiny DistilBERT. The converted tower
+must hold the release's tensors under the mapping and give the patch tokens that v-cond's own encoder
+(re-derived below from its definition) gives without an instruction. A tower with no file downloads
+the release into a temporary cache, served from a local file URL; no test reaches the network."""
 
 from __future__ import annotations
 
+import http.client
 import io
 import os
+import re
 import subprocess
 import sys
+import urllib.error
+import urllib.request
 from email.message import Message
 from pathlib import Path
 
@@ -19,10 +25,12 @@ from torch import Tensor
 from transformers import DistilBertConfig, DistilBertModel
 
 from lerobot_mdt import voltron_weights
+from lerobot_mdt.config_errors import ConfigError
 from lerobot_mdt.encoders import VoltronTower, standardize_clip
-from lerobot_mdt.voltron_weights import BLOCK_KEYS, CLS_TOKEN_ID, convert_release_file
+from lerobot_mdt.voltron_weights import BLOCK_KEYS, CLS_TOKEN_ID, RELEASES, cache_file, convert_release_file
 
 ROOT = Path(__file__).resolve().parents[1]
+URLOPEN = urllib.request.urlopen
 WIDTH, DEPTH, HEADS, PATCHES = 384, 12, 6, 196  # v-cond's ViT-S/16 at 224x224
 DECODER_WIDTH, LANGUAGE_DIM, LANGUAGE_TOKENS = 192, 64, 20
 
@@ -129,6 +137,42 @@ def v_cond_visual_tokens(state: dict[str, Tensor], language_model: DistilBertMod
     return rms_norm(x, state["encoder_norm.g"])[:, :PATCHES]
 
 
+@pytest.fixture(autouse=True)
+def offline_cache(tmp_path, monkeypatch) -> Path:
+    """The cache is a temporary folder, and every download fails as without a network unless a test serves one."""
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", cache)
+
+    def no_network(url, timeout):
+        raise urllib.error.URLError(OSError(101, "Network is unreachable"))
+
+    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", no_network)
+    return cache
+
+
+def serve_release(monkeypatch, release_file: Path, drive: Path) -> list[str]:
+    """Point the download at a local copy of Google Drive holding `release_file` as v-cond's; the URLs
+    opened are recorded in the list returned."""
+    drive.mkdir()
+    (drive / RELEASES["v-cond"].drive_id).symlink_to(release_file)
+    monkeypatch.setattr(voltron_weights, "DRIVE_DOWNLOAD_URL", f"{drive.as_uri()}/{{id}}")
+    opened = []
+
+    def recording_urlopen(url, timeout):
+        opened.append(url)
+        return URLOPEN(url, timeout=timeout)
+
+    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", recording_urlopen)
+    return opened
+
+
+def assert_same_weights(tower: VoltronTower, converted: Path) -> None:
+    expected = torch.load(converted, weights_only=True)
+    state = tower.vit.state_dict()
+    assert state.keys() == expected.keys()
+    assert all(torch.equal(state[key], value) for key, value in expected.items())
+
+
 @pytest.fixture(scope="module")
 def release(tmp_path_factory) -> tuple[dict[str, Tensor], DistilBertModel, Path]:
     state, language_model = fake_release()
@@ -177,21 +221,30 @@ def test_the_converted_tower_gives_v_conds_patch_tokens_without_an_instruction(r
     torch.testing.assert_close(tokens, expected, rtol=1e-4, atol=1e-4)
 
 
-def test_the_command_line_converts_a_local_release_file(release, converted, tmp_path):
-    output = tmp_path / "cli.pt"
+def test_the_command_line_fills_the_cache_from_a_local_release_file_offline(release, converted, tmp_path, monkeypatch):
+    """The offline route: without --output the command writes the cache under $HF_LEROBOT_HOME, which a
+    tower with no file then reads without a download."""
+    home = tmp_path / "lerobot_home"
     done = subprocess.run(
-        [sys.executable, "-m", "lerobot_mdt.voltron_weights", "--checkpoint", str(release[2]), "--output", str(output)],
+        [sys.executable, "-m", "lerobot_mdt.voltron_weights", "--checkpoint", str(release[2])],
         capture_output=True,
         text=True,
         timeout=300,
         cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
+        env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_LEROBOT_HOME": str(home)},
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    assert f"--policy.voltron_path={output}" in done.stdout
-    written, expected = (torch.load(path, weights_only=True) for path in (output, converted))
-    assert written.keys() == expected.keys()
-    assert all(torch.equal(written[key], expected[key]) for key in expected)
+    written = home / "voltron" / "voltron_v_cond.pt"
+    assert f"wrote {written}" in done.stdout
+    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", written.parent)
+    assert_same_weights(VoltronTower(None, 224), converted)  # the autouse fixture fails any download
+
+
+def test_the_command_line_writes_the_output_it_is_given(release, converted, tmp_path, capsys):
+    output = tmp_path / "cli.pt"
+    voltron_weights.main(["--checkpoint", str(release[2]), "--output", str(output)])
+    assert f"--policy.voltron_path={output}" in capsys.readouterr().out
+    assert_same_weights(VoltronTower(str(output), 224), converted)
 
 
 def test_an_unknown_key_is_named_and_nothing_is_written(release, tmp_path):
@@ -231,11 +284,12 @@ def test_errors_name_the_missing_file_the_width_and_an_unconverted_file(release,
     assert not (tmp_path / "out.pt").exists()
 
 
-def test_random_and_architecture_only_towers_need_no_file():
+def test_random_and_architecture_only_towers_need_no_file(offline_cache):
     images = torch.rand(2, 3, 84, 84)
-    for checkpoint in (None, "random"):
+    for tower in (VoltronTower("random", 224), VoltronTower(None, 224, load_weights=False)):
         with torch.no_grad():
-            assert VoltronTower(checkpoint, 224)(images).shape == (2, PATCHES, WIDTH)
+            assert tower(images).shape == (2, PATCHES, WIDTH)
+    assert not offline_cache.exists()
 
 
 class FakeDriveResponse(io.BytesIO):
@@ -256,3 +310,56 @@ def test_the_download_keeps_the_release_file_and_refuses_drives_web_pages(tmp_pa
     assert path == tmp_path / "v-cond.pt" and path.read_bytes() == b"release bytes"
     assert voltron_weights.download_release("v-cond", tmp_path) == path  # no second download
     assert [p.name for p in tmp_path.iterdir()] == ["v-cond.pt"]
+
+
+def test_without_a_file_the_tower_downloads_and_converts_the_release_once(release, converted, tmp_path, monkeypatch):
+    opened = serve_release(monkeypatch, release[2], tmp_path / "drive")
+    assert_same_weights(VoltronTower(None, 224), converted)
+    assert opened == [voltron_weights.DRIVE_DOWNLOAD_URL.format(id=RELEASES["v-cond"].drive_id)]
+    cache = voltron_weights.VOLTRON_CACHE_DIR
+    # The converted file alone stays (beside the lock): no release file, no temporary file.
+    assert [path.name for path in cache.iterdir() if path.suffix != ".lock"] == ["voltron_v_cond.pt"]
+    assert_same_weights(VoltronTower(None, 224), converted)
+    assert len(opened) == 1  # the second tower reads the cache
+
+
+class BrokenOffResponse(FakeDriveResponse):
+    def read(self, size: int = -1) -> bytes:
+        raise http.client.IncompleteRead(b"", 1 << 20)
+
+
+def time_out(url, timeout):
+    raise TimeoutError("The read operation timed out")
+
+
+@pytest.mark.parametrize(
+    ("urlopen", "cause"),
+    [
+        (None, urllib.error.URLError),  # the autouse fixture's unreachable network
+        (time_out, TimeoutError),
+        (lambda url, timeout: BrokenOffResponse(b"", "application/octet-stream"), OSError),
+        (lambda url, timeout: FakeDriveResponse(b"<html>quota exceeded</html>", "text/html"), OSError),
+        (lambda url, timeout: FakeDriveResponse(b"not a checkpoint", "application/octet-stream"), ValueError),
+    ],
+    ids=["no network", "timeout", "broken off", "quota page", "not a checkpoint"],
+)
+def test_a_failed_download_names_the_offline_route_and_leaves_no_cache_file(urlopen, cause, monkeypatch):
+    if urlopen is not None:
+        monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", urlopen)
+    with pytest.raises(ConfigError) as raised:
+        VoltronTower(None, 224)
+    message = str(raised.value)
+    assert "python -m lerobot_mdt.voltron_weights --model v-cond --output voltron_v_cond.pt" in message
+    assert "--policy.voltron_path=voltron_v_cond.pt" in message and "--policy.voltron_path=random" in message
+    assert isinstance(raised.value.__cause__, cause)
+    cache = voltron_weights.VOLTRON_CACHE_DIR
+    assert [path.name for path in cache.iterdir() if path.suffix != ".lock"] == []
+
+
+def test_a_partial_cache_file_is_refused_and_not_downloaded_over(converted):
+    cache = cache_file("v-cond")
+    cache.parent.mkdir(parents=True)
+    whole = converted.read_bytes()
+    cache.write_bytes(whole[: len(whole) // 2])  # as a copy that stopped halfway
+    with pytest.raises(ValueError, match=rf"{re.escape(str(cache))} cannot be read .*voltron_weights --output"):
+        VoltronTower(None, 224)

@@ -115,9 +115,11 @@ class ConversionSummary:
         )
 
 
-def _load_npy(path: Path, allow_pickle: bool = False):
+def _load_npy(split_dir: Path, name: str | Path, allow_pickle: bool = False):
+    """The split's file `name` (a path inside the split)."""
+    path = split_dir / name
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found; is {path.parent} a CALVIN split directory?")
+        raise FileNotFoundError(f"{path} not found; is {split_dir} a CALVIN split directory?")
     try:
         return np.load(path, allow_pickle=allow_pickle)
     except (OSError, ValueError, EOFError) as exc:
@@ -129,7 +131,7 @@ def load_scene_ranges(split_dir: Path) -> dict[str, tuple[int, int]] | None:
     path = split_dir / SCENE_INFO
     if not path.exists():
         return None
-    raw = _load_npy(path, allow_pickle=True)
+    raw = _load_npy(split_dir, SCENE_INFO, allow_pickle=True)
     info = raw.item() if raw.shape == () else None
     if not isinstance(info, dict):
         raise ValueError(f"{path} should hold a dict like {{'calvin_scene_A': [first, last]}}")
@@ -195,7 +197,7 @@ def load_segments(split_dir: Path, scene: str | None = None) -> list[Segment]:
     the split has none.
     """
     path = split_dir / EP_START_END_IDS
-    ids = np.asarray(_load_npy(path))
+    ids = np.asarray(_load_npy(split_dir, EP_START_END_IDS))
     if ids.ndim != 2 or ids.shape[1] != 2 or len(ids) == 0 or not np.issubdtype(ids.dtype, np.integer):
         raise ValueError(f"{path} should hold (K, 2) integer [start, end] ids, got {ids.dtype} {ids.shape}")
     ids = ids[np.argsort(ids[:, 0], kind="stable")]
@@ -203,7 +205,7 @@ def load_segments(split_dir: Path, scene: str | None = None) -> list[Segment]:
         raise ValueError(f"{path} holds empty or overlapping segments")
     lens_path = split_dir / EP_LENS
     if lens_path.exists():
-        lens = np.sort(np.asarray(_load_npy(lens_path)).reshape(-1))
+        lens = np.sort(np.asarray(_load_npy(split_dir, EP_LENS)).reshape(-1))
         if not np.array_equal(lens, np.sort(ids[:, 1] - ids[:, 0] + 1)):
             raise ValueError(f"{lens_path} does not match the segment lengths of {path}")
     ranges = None if scene is not None else load_scene_ranges(split_dir)
@@ -227,7 +229,7 @@ def load_segments(split_dir: Path, scene: str | None = None) -> list[Segment]:
 def load_windows(split_dir: Path) -> list[CalvinWindow]:
     """The labelled windows of lang_annotations/auto_lang_ann.npy (embeddings are not kept)."""
     path = split_dir / LANG_ANNOTATIONS
-    raw = _load_npy(path, allow_pickle=True)
+    raw = _load_npy(split_dir, LANG_ANNOTATIONS, allow_pickle=True)
     try:
         annotations = raw.item()
         sentences = annotations["language"]["ann"]

@@ -6,7 +6,9 @@ where no labelled window covers it) and the labelled windows themselves live in 
 from the real CALVIN dataset (`calvin-convert`) and the scripted play agent both write
 through `PlayDatasetWriter`, so they produce identical features, names and side files.
 
-This module needs LeRobot, pandas and SciPy only (no simulator).
+This module needs LeRobot, pandas and SciPy only (no simulator). It imports LeRobot, `datasets`, pandas
+and PyAV where a dataset is written or read, so that the schema alone (and so the data command lines'
+`--help`) loads without torch.
 """
 
 from __future__ import annotations
@@ -16,17 +18,18 @@ import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import av
-import datasets
 import numpy as np
-import pandas as pd
-from lerobot.configs import RGBEncoderConfig
-from lerobot.datasets import LeRobotDataset
 
 from gym_calvin.data.staging import check_root_is_free, commit, make_staging_dir, sigterm_as_exit
 from gym_calvin.sim.action_modes import ACTION_MODES, get_action_mode
 from gym_calvin.sim.state import BLOCK_COLORS
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from lerobot.configs import RGBEncoderConfig
+    from lerobot.datasets import LeRobotDataset
 
 FPS = 30  # CALVIN records play data and controls the robot at 30 Hz (calvin_env control_freq)
 ROBOT_TYPE = "franka_panda"
@@ -88,6 +91,8 @@ def video_encoder() -> RGBEncoderConfig:
     frame keeps random access cheap, `tune=fastdecode` (no CABAC) speeds decoding further and
     CRF 18 keeps the small CALVIN images close to lossless.
     """
+    from lerobot.configs import RGBEncoderConfig
+
     return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv420p", g=2, crf=18, preset="fast", fast_decode=1)
 
 
@@ -136,6 +141,9 @@ class LanguageWindow:
 def quiet_episode_saving():
     """Silence the `datasets` library's per-episode "Map" bars and libav's per-video encoder
     statistics (a dozen `[libx264 @ ...]` lines per video), which would interleave with our bar."""
+    import av
+    import datasets
+
     enabled = datasets.is_progress_bar_enabled()
     datasets.disable_progress_bars()
     av.logging.set_libav_level(av.logging.ERROR)
@@ -164,6 +172,8 @@ def frame_tasks(num_frames: int, windows: Sequence[LanguageWindow]) -> list[str]
 
 def read_language_annotations(root: str | Path) -> pd.DataFrame:
     """All labelled windows of a play dataset, indices global (matching the dataset's `index`)."""
+    import pandas as pd
+
     path = Path(root) / LANGUAGE_ANNOTATIONS_PATH
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: {root} is not a gym_calvin play dataset")
@@ -221,6 +231,8 @@ class PlayDatasetWriter:
         return len(self._windows)
 
     def __enter__(self) -> PlayDatasetWriter:
+        from lerobot.datasets import LeRobotDataset
+
         check_root_is_free(self.root, self.overwrite)
         self._sigterm = sigterm_as_exit()
         self._sigterm.__enter__()
@@ -353,6 +365,8 @@ class PlayDatasetWriter:
             raise RuntimeError(f"{self._episode_frames} frames were added after the last save_episode()")
         if self.num_episodes == 0:
             raise ValueError(f"no episode was saved; nothing written to {self.root}")
+        import pandas as pd
+
         self._dataset.finalize()
         staged = Path(self._dataset.root)
         columns = {column: [window[column] for window in self._windows] for column in LANGUAGE_ANNOTATION_COLUMNS}

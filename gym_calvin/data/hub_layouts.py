@@ -35,10 +35,9 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import datasets
 import numpy as np
-from lerobot.datasets import LeRobotDataset
 from PIL import Image
 from tqdm import tqdm
 
@@ -56,6 +55,9 @@ from gym_calvin.data.dataset import (
 from gym_calvin.data.staging import staged_dataset
 from gym_calvin.sim.action_modes import ACTION_MODES
 from gym_calvin.state_layouts import collision_code_state
+
+if TYPE_CHECKING:
+    import datasets
 
 V21, V30 = "v2.1", "v3.0"
 TOP, WRIST = "observation.images.top", "observation.images.wrist"
@@ -191,6 +193,8 @@ def _index_features() -> dict[str, dict]:
 
 
 def _hf_features(features: dict[str, dict]) -> datasets.Features:
+    import datasets
+
     hf = {}
     for key, feature in features.items():
         if feature["dtype"] == "image":
@@ -204,6 +208,8 @@ def _hf_features(features: dict[str, dict]) -> datasets.Features:
 
 def write_v21(root: Path, repo_id: str, layout: HubLayout, episodes: Sequence[Episode]) -> None:
     """`episodes` as a LeRobot v2.1 dataset with its images in the parquet files."""
+    import datasets
+
     features = {**layout_features(layout), **_index_features()}
     tasks = list(dict.fromkeys(episode.sentence for episode in episodes))
     task_index = {task: i for i, task in enumerate(tasks)}
@@ -257,6 +263,8 @@ def write_v21(root: Path, repo_id: str, layout: HubLayout, episodes: Sequence[Ep
 
 def write_v30(root: Path, repo_id: str, layout: HubLayout, episodes: Sequence[Episode]) -> None:
     """`episodes` as a LeRobot v3.0 dataset with H.264 videos, written by LeRobot itself."""
+    from lerobot.datasets import LeRobotDataset
+
     features = layout_features(layout)
     dataset = LeRobotDataset.create(
         repo_id=repo_id,

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
 from gym_calvin.data.dataset import (
@@ -85,6 +84,8 @@ def export_labelled(
 ) -> int:
     """Write the labelled stretches of the play dataset at `play_root` to `out_root` (all or nothing,
     through `PlayDatasetWriter`); returns the number of frames written."""
+    from lerobot.datasets import LeRobotDataset  # here, so that `--help` loads without torch
+
     play_root = Path(play_root)
     annotations = read_language_annotations(play_root)
     source = LeRobotDataset(f"local/{play_root.name}", root=play_root, return_uint8=True)

@@ -189,7 +189,9 @@ def task_suite_table(eval_info: dict) -> dict:
     for entry in _entries(eval_info, TASK_SUITES):
         suite, task_id = entry["task_group"], entry["task_id"]
         if not 0 <= task_id < len(TASK_NAMES) or suite not in (ALL_TASKS_SUITE, TASK_NAMES[task_id]):
-            raise ValueError(f"task_id {task_id} of suite {suite!r} is not the index of one of the {len(TASK_NAMES)} tasks")
+            raise ValueError(
+                f"task_id {task_id} of suite {suite!r} is not the index of one of the {len(TASK_NAMES)} tasks"
+            )
         if TASK_NAMES[task_id] in per_task:
             raise ValueError(f"task {TASK_NAMES[task_id]} is evaluated twice in one eval_info")
         successes = [bool(s) for s in entry["metrics"]["successes"]]

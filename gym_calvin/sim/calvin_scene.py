@@ -17,10 +17,10 @@ import functools
 from pathlib import Path
 
 import numpy as np
-import pybullet
 from gymnasium.utils import seeding
 
 from gym_calvin.sim import desk_geometry
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.calvin_checkout import BlockConfig, CalvinCheckout, CheckoutError, RobotConfig, TableConfig
 from gym_calvin.sim.robot import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, PandaRobot
 from gym_calvin.sim.scene import PhysicsClient, TabletopBodies, joints_by_name, links_by_name

@@ -19,8 +19,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.calvin_checkout import CalvinCheckout, CheckoutError
 from gym_calvin.sim.scene import PhysicsClient
 

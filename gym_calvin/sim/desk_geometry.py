@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
 from gym_calvin.sim import assets
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.state import BUTTON, DRAWER, SHELF, SLIDE_DOOR, SWITCH
 
 # Our design: the ray grid's pitch, and how far a handle stands in front of its panel at least.

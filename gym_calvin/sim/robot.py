@@ -11,9 +11,9 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import pybullet
 import pybullet_data
 
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.urdf import write_urdf
 
 # calvin_env conf/robot/panda_longer_finger.yaml and its URDF.

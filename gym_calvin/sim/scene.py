@@ -10,9 +10,9 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
 from gym_calvin.sim import assets
+from gym_calvin.sim.bullet import pybullet
 from gym_calvin.sim.desk_geometry import DeskGeometry
 from gym_calvin.sim.robot import ROBOT_BASE
 from gym_calvin.sim.scene_obs import BLOCK_DIM, BLOCKS_START, SCENE_OBS_DIM

@@ -10,7 +10,8 @@ lines (`mdt_jobs.cli`) with a `run_job`; the other commands parse plain argparse
 The files in scripts/ call those entry points. The runtime packages never import this one.
 
 The jobs run CALVIN, so they need the optional env distribution; without it importing any of them
-fails here with the install command rather than deep inside a job.
+fails here with the install command rather than deep inside a job (and, for the parity recordings made in
+calvin_env's own Python, with what that Python needs instead).
 """
 
 try:
@@ -19,6 +20,8 @@ except ModuleNotFoundError as error:
     if error.name != "gym_calvin":
         raise
     raise ModuleNotFoundError(
-        "mdt_jobs runs CALVIN and needs the lerobot_env_calvin distribution: pip install 'lerobot_policy_mdt[calvin]'",
+        "mdt_jobs runs CALVIN and needs gym_calvin: pip install 'lerobot_policy_mdt[calvin]'. In calvin_env's own "
+        "Python (scripts/calvin_parity.py --record or --oracle-pairs), which should not get LeRobot and torch, run "
+        "from the repository's root with PYTHONPATH=. after pip install gymnasium tqdm instead",
         name="gym_calvin",
     ) from error

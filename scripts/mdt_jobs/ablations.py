@@ -250,7 +250,7 @@ def row_result(job: MainJob) -> dict | None:
         chains_path, tasks_path = (path / "eval_info.json" for path in eval_dirs(paths, goal_type))
         if not (chains_path.exists() and tasks_path.exists()):
             break
-        chains = calvin_table(json.loads(chains_path.read_text()), seed=job.eval_seed)
+        chains = calvin_table(json.loads(chains_path.read_text()))
         tasks = task_suite_table(json.loads(tasks_path.read_text()))
         numbers = {
             "success_rates": chains["success_rates"],

@@ -1,10 +1,12 @@
 """gym_calvin in CALVIN's own scenes against calvin_env itself, side by side from the same state.
 
-Runs in a Python where calvin_env (with hydra-core and omegaconf) and gym_calvin are importable:
+Runs in a Python where calvin_env (with hydra-core and omegaconf) and gym_calvin are importable. Only
+`--replay` needs LeRobot: `--record` and `--oracle-pairs` run in calvin_env's own Python with gymnasium and
+tqdm added (`pip install gymnasium tqdm`) and the repository on the path (`PYTHONPATH=.` from its root):
 
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer tiny
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --renderer egl --json parity_egl.json
-    python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --record recorded   # in calvin_env's Python
+    PYTHONPATH=. python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --record recorded  # calvin_env's
     python scripts/calvin_parity.py --calvin-env ~/calvin/calvin_env --replay recorded   # in ours
 
 Both envs are built for scene D with calvin_env's longer-finger Panda and its static and gripper

@@ -118,9 +118,9 @@ def checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def curve_point(step: int, chains_info: dict, tasks_info: dict | None, minutes: float | None, seed: int) -> dict:
-    """One row of a learning curve from the chains' (evaluated with `seed`) and the single tasks' eval_info."""
-    table = calvin_table(chains_info, seed=seed)
+def curve_point(step: int, chains_info: dict, tasks_info: dict | None, minutes: float | None) -> dict:
+    """One row of a learning curve from the chains' and the single tasks' eval_info."""
+    table = calvin_table(chains_info)
     row = {
         "step": step,
         "minutes": minutes,
@@ -155,7 +155,7 @@ def learning_curve(
         if task_episodes > 0:
             tasks_info = evaluate(settings, checkpoint, settings.suite, task_episodes, run_dir / f"eval_tasks_{step}")
         minutes = None if train_minutes is None else train_minutes * step / last_step
-        curve.append(curve_point(step, chains_info, tasks_info, minutes, settings.seed))
+        curve.append(curve_point(step, chains_info, tasks_info, minutes))
         print(format_point(curve[-1]), flush=True)
     return curve
 

@@ -283,7 +283,7 @@ def train_command(
         f"--num_workers={0 if in_memory else 1}",
         f"--seed={job.seed}",
         f"--output_dir={train_dir.absolute()}",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
     ]
     threads = int(os.environ.get("OMP_NUM_THREADS", os.cpu_count() or 1)) if in_memory else 1
     return command, threads
@@ -363,7 +363,7 @@ def run_job(job: MainJob) -> None:
         chains_info = evaluate(settings, checkpoint, LONG_HORIZON, job.chains, paths.chains)
     with stage(timings, timings_path, f"evaluation: single tasks x {job.task_episodes}"):
         tasks_info = evaluate(settings, checkpoint, job.suite, job.task_episodes, paths.tasks)
-    chains = calvin_table(chains_info, seed=job.eval_seed)
+    chains = calvin_table(chains_info)
     tasks = task_suite_table(tasks_info)
     sections = [
         "## Long-horizon chains\n\n" + format_table(chains),
@@ -382,7 +382,7 @@ def run_job(job: MainJob) -> None:
             steps = [save_freq * k for k in range(1, job.curve_checkpoints + 1) if save_freq * k < job.steps]
             minutes = timings["training"] / 60
             curve = learning_curve(settings, train_dir, job.curve_chains, job.curve_task_episodes, minutes, steps)
-            curve.append(curve_point(job.steps, chains_info, tasks_info, minutes, job.eval_seed))
+            curve.append(curve_point(job.steps, chains_info, tasks_info, minutes))
         (out / "learning_curve.json").write_text(json.dumps(curve, indent=1) + "\n")
         curve_plot = out / "learning_curve.png"
         plot_curve(curve, curve_plot)

@@ -38,7 +38,7 @@ LOCATION_FLAGS = frozenset(
         "--log_freq",
         "--env_eval_freq",
         "--num_workers",
-        "--wandb.enable",
+        "--trackio.enable",
     }
 )
 
