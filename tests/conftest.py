@@ -12,6 +12,24 @@ def procedural_scenes_by_default(monkeypatch):
     monkeypatch.delenv(ENV_VAR, raising=False)
 
 
+@pytest.fixture(autouse=True)
+def offline_cache(tmp_path, monkeypatch):
+    """Voltron's weights cache is a temporary folder, and its downloads fail as without a network, unless a
+    test serves one: no test fills the user's cache or reaches the internet by building a Voltron tower."""
+    import urllib.error
+
+    from lerobot_mdt import voltron_weights
+
+    cache = tmp_path / "voltron_cache"
+    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", cache)
+
+    def no_network(url, timeout):
+        raise urllib.error.URLError(OSError(101, "Network is unreachable"))
+
+    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", no_network)
+    return cache
+
+
 @pytest.fixture
 def closing():
     """`closing(env)` returns env and closes it when the test ends, pass or fail."""

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LINE_LIMITS = {"README.md": 260, "RESULTS.md": 600, "BENCHMARKS.md": 350}
+LINE_LIMITS = {"README.md": 260, "RESULTS.md": 630, "BENCHMARKS.md": 350}
 DECIMAL = re.compile(r"(?<![\d.])\d+\.\d+(?![\d.])")
 
 

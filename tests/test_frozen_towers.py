@@ -8,7 +8,6 @@ import json
 import logging
 import subprocess
 import sys
-import urllib.error
 
 import pytest
 import torch
@@ -18,19 +17,6 @@ from policy_helpers import tiny_config, tiny_policy
 from lerobot_mdt import MDTConfig, MDTPolicy, voltron_weights
 from lerobot_mdt.config_errors import ConfigError
 from lerobot_mdt.encoders import VoltronTower
-
-
-@pytest.fixture
-def offline_cache(tmp_path, monkeypatch):
-    """A temporary Voltron cache, and downloads that fail as without a network."""
-    cache = tmp_path / "cache"
-    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", cache)
-
-    def no_network(url, timeout):
-        raise urllib.error.URLError(OSError(101, "Network is unreachable"))
-
-    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", no_network)
-    return cache
 
 
 @pytest.mark.parametrize("preset", ["paper_d", "paper_abcd", "code_mdtv"])

@@ -40,11 +40,19 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
             "--num_workers=0",
             f"--output_dir={output}",
             "--trackio.enable=false",
+            # CALVIN evaluated during training, with no flag beyond the env's own: cameras, a short episode.
+            "--env.type=calvin",
+            "--env.task=open_drawer",
+            "--env_eval_freq=4",
+            "--eval.n_episodes=1",
+            "--eval.max_episode_steps=10",
         ],
         cwd=tmp_path,
     )
     for term in ("loss_image_goal", "loss_language_goal", "loss_alignment", "language_fraction"):
         assert term in log
+    assert "Eval policy at step 4" in log and "Suite open_drawer aggregated" in log, log[-3000:]
+    assert list((output / "eval").rglob("*.mp4")), "the in-training evaluation wrote its video"
     checkpoint = output / "checkpoints" / "000004" / "pretrained_model"
     config = json.loads((checkpoint / "config.json").read_text())
     assert config["type"] == "mdt" and config["preset"] == "cpu_image" and config["hidden_dim"] == 32

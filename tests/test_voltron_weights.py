@@ -137,19 +137,6 @@ def v_cond_visual_tokens(state: dict[str, Tensor], language_model: DistilBertMod
     return rms_norm(x, state["encoder_norm.g"])[:, :PATCHES]
 
 
-@pytest.fixture(autouse=True)
-def offline_cache(tmp_path, monkeypatch) -> Path:
-    """The cache is a temporary folder, and every download fails as without a network unless a test serves one."""
-    cache = tmp_path / "cache"
-    monkeypatch.setattr(voltron_weights, "VOLTRON_CACHE_DIR", cache)
-
-    def no_network(url, timeout):
-        raise urllib.error.URLError(OSError(101, "Network is unreachable"))
-
-    monkeypatch.setattr(voltron_weights.urllib.request, "urlopen", no_network)
-    return cache
-
-
 def serve_release(monkeypatch, release_file: Path, drive: Path) -> list[str]:
     """Point the download at a local copy of Google Drive holding `release_file` as v-cond's; the URLs
     opened are recorded in the list returned."""
