@@ -142,9 +142,9 @@ class LeRobotCalvinEnv(gym.Wrapper):
 
     @staticmethod
     def _info(info: dict) -> dict:
-        chain = info.get("chain_index")
+        chain = info.get("chain_index", -1)  # -1: the episode is not one of CALVIN's chains
         metrics = {"completed_subtasks": float(info["completed"])}
-        if chain is not None:
+        if chain >= 0:
             metrics["chain"] = float(chain)
         return {**info, "metrics": metrics}
 

@@ -90,6 +90,8 @@ def test_lerobot_rollout_runs_chains_by_seed_and_shows_each_new_instruction(monk
         }
 
     monkeypatch.setattr(lerobot_sim, "env_fns", env_fns)
+    # In-process envs replace the oracle of this process: restored when the test ends.
+    monkeypatch.setattr(episodes, "is_task_done", episodes.is_task_done)
     chains = get_sequences()
     config = CalvinEnvConfig(task=LONG_HORIZON, obs_type="state")
     envs = make_env(config, n_envs=2, use_async_envs=use_async_envs)

@@ -51,7 +51,7 @@ def test_lerobot_train_runs_checkpoints_and_resumes(tmp_path):
     )
     for term in ("loss_image_goal", "loss_language_goal", "loss_alignment", "language_fraction"):
         assert term in log
-    assert "Eval policy at step 4" in log and "Suite open_drawer aggregated" in log, log[-3000:]
+    assert "Eval policy at step 4" in log and "'task_group': 'open_drawer'" in log, log[-3000:]
     assert list((output / "eval").rglob("*.mp4")), "the in-training evaluation wrote its video"
     checkpoint = output / "checkpoints" / "000004" / "pretrained_model"
     config = json.loads((checkpoint / "config.json").read_text())
