@@ -81,6 +81,12 @@ def next_key_states(robot_obs: np.ndarray, episode_last: np.ndarray, min_offset:
     return first_key_from[target]
 
 
+def unlabelled_task_indices(dataset_meta) -> list[int]:
+    """The task_index values of a dataset's empty (unlabelled) `task` strings."""
+    tasks = dataset_meta.tasks
+    return [int(tasks.loc[name, "task_index"]) for name in tasks.index if not str(name).strip()]
+
+
 def task_runs(task: np.ndarray, episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The first and last row of every run of one task index within one episode, in row order."""
     if not len(task):
@@ -150,8 +156,7 @@ class PlayGoals:
     @staticmethod
     def _window_ends(frames: pd.DataFrame, dataset_meta) -> np.ndarray:
         """For each frame, the last frame of the run of its (non-empty) task within its episode; -1 if unlabelled."""
-        tasks = dataset_meta.tasks
-        empty = [int(tasks.loc[name, "task_index"]) for name in tasks.index if not str(name).strip()]
+        empty = unlabelled_task_indices(dataset_meta)
         task = frames["task_index"].to_numpy()
         starts, lasts = task_runs(task, frames["episode_index"].to_numpy())
         run_end = np.repeat(lasts, lasts - starts + 1)

@@ -19,6 +19,7 @@ from lerobot.scripts import lerobot_train
 from .config_errors import ConfigError
 from .configuration_mdt import MDTConfig
 from .dataset_keys import ReadKeysDataset, plan_for, retime
+from .goals import unlabelled_task_indices
 from .in_memory import InMemoryStateDataset
 from .labelled_share import LabelledShareDataset
 
@@ -58,8 +59,8 @@ def check_held_out_loss(evaluation, cfg) -> None:
     policy = cfg.policy
     if cfg.eval_steps <= 0 or not isinstance(policy, MDTConfig) or policy.goal_modalities != "language_only":
         return
-    unlabelled_task = np.array([not str(sentence).strip() for sentence in evaluation.meta.tasks.index])
-    unlabelled = int(unlabelled_task[evaluation.hf_dataset.data.column("task_index").to_numpy()].sum())
+    task = evaluation.hf_dataset.data.column("task_index").to_numpy()
+    unlabelled = int(np.isin(task, unlabelled_task_indices(evaluation.meta)).sum())
     if unlabelled:
         raise ConfigError(
             f"--eval_steps={cfg.eval_steps} scores the held-out episodes' own frames, and {unlabelled} of their "
